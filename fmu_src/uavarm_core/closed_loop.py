@@ -138,6 +138,8 @@ def _collect(rows, error) -> dict:
             res[f"ref.{fld}"] = arr
         res["u"] = np.array([r[3].u for r in rows])
         res["lyapunov.V"] = np.array([r[3].V for r in rows])
+        for k in ("V1", "V2", "V3"):
+            res[f"lyapunov.{k}"] = np.array([getattr(r[3], k) for r in rows])
         res["err.pos"] = np.array([r[3].err_pos for r in rows])
         res["err.att"] = np.array([r[3].err_att for r in rows])
     res["error"] = error

@@ -25,9 +25,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from .chain import arm_chain
-from .dynamics import arm_ee_kinematics, coriolis_matrix
+from .dynamics import arm_ee_kinematics
 from .fastdyn import FastDynamics
 from .filters import CommandFilter, LowPass
+from .paper_law import (
+    PaperGains,
+    advance_attitude_reference,
+    paper_terms,
+    report_lyapunov,
+    thrust_attitude_reference,
+    validate_paper_gains,
+)
 from .params import ModelParams, validate_model_params
 from .paramtools import ParameterError, group, param
 from .rotation import (
@@ -69,14 +77,6 @@ class CoordinatedGains:
 
 
 @dataclass
-class PaperGains:
-    lam: float = param(2.0, "1/s", "filtered-error gain Lambda of r_E = de + Lambda e (eq. 34)")
-    k: float = param(4.0, "1/s", "feedback gain K on the filtered error r_E (eq. 52)")
-    k_att: float = param(100.0, "1/s2", "UAV attitude stiffness towards theta_r (eq. 53)")
-    k_att_d: float = param(20.0, "1/s", "UAV attitude damping towards theta_r (eq. 53)")
-
-
-@dataclass
 class DecoupledGains:
     kx: float = param(16.0, "1/s2", "UAV position stiffness (geometric SE(3) controller)")
     kv: float = param(8.0, "1/s", "UAV velocity damping")
@@ -113,8 +113,9 @@ def validate_controller_params(p: ControllerParams) -> None:
     from .paramtools import iter_params
 
     for info in iter_params(p):
-        if info.name.startswith(("coord.", "paper.", "decoupled.")) and not info.value > 0.0:
+        if info.name.startswith(("coord.", "decoupled.")) and not info.value > 0.0:
             raise ParameterError(f"{info.name} = {info.value!r}: gains must be positive")
+    validate_paper_gains(p.paper)
     if not 0.0 < p.limits.euler_margin < math.pi / 2:
         raise ParameterError(f"limits.euler_margin = {p.limits.euler_margin!r}: must be in (0, pi/2)")
 
@@ -150,9 +151,12 @@ class Reference:
 @dataclass
 class ControlOutput:
     u: np.ndarray        # (4 + n,) [f, tau_x, tau_y, tau_z, tau_q...]
-    V: float             # the paper's Lyapunov function (eq. 43)
+    V: float             # the paper's Lyapunov function V = V1 + V2 + V3 (eq. 43)
     err_pos: float       # [m]
     err_att: float       # [rad]
+    V1: float            # 1/2 |e_p|^2 (eq. 30)
+    V2: float            # 1/2 |Theta - Theta_r|^2 with the mode's own Theta_r (eq. 37)
+    V3: float            # 1/2 |r_E|^2 (eq. 41)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -227,6 +231,7 @@ class Controller:
         self.offset_corr = LowPass(c.offset_tau, 3)
         self.pose_filter = CommandFilter(params.decoupled.ref_filter, 4)
         self.integral = [0.0, 0.0, 0.0]
+        self.theta_r = None  # paper mode: Theta_r of eq. 53, set to Theta at the first step
         self._D_lin = np.diag([params.drag.lin.x, params.drag.lin.y, params.drag.lin.z])
         self._last = None
 
@@ -239,6 +244,7 @@ class Controller:
             "offset_corr": self.offset_corr.get_state(),
             "pose_filter": self.pose_filter.get_state(),
             "integral": list(self.integral),
+            "theta_r": None if self.theta_r is None else list(self.theta_r),
         }
 
     def set_state(self, s: dict) -> None:
@@ -248,6 +254,7 @@ class Controller:
         self.offset_corr.set_state(s["offset_corr"])
         self.pose_filter.set_state(s["pose_filter"])
         self.integral = list(s["integral"])
+        self.theta_r = None if s["theta_r"] is None else [float(v) for v in s["theta_r"]]
         self._last = None
 
     # ------------------------------------------------------------------ checks
@@ -284,7 +291,7 @@ class Controller:
             u[0] = self.m_tot * self.params.g
             self._last = {}
             self._last_key = self._key(meas, ref)
-            return ControlOutput(u, 0.0, 0.0, 0.0)
+            return ControlOutput(u, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         mode = self.params.mode
         if mode == 0:
             out, memo = self._coordinated(meas, ref)
@@ -322,6 +329,10 @@ class Controller:
         if "int_u" in memo:
             lim = memo["int_max"]
             self.integral = [min(max(i + dt * e, -lim), lim) for i, e in zip(self.integral, memo["int_u"])]
+        if "theta_r_u" in memo:
+            Theta_r, e_Theta, Theta_dot = memo["theta_r_u"]
+            self.theta_r = advance_attitude_reference(Theta_r, e_Theta, Theta_dot,
+                                                      self.params.paper.gamma, dt)
 
     # ------------------------------------------------------------------ shared pieces
     def _model_terms(self, meas: Measurement, with_dD: bool = False):
@@ -355,9 +366,10 @@ class Controller:
         tau = M[3:, :3] @ dv + M[3:, 3:] @ a_rot + h[3:] - Q[3:]
         return np.concatenate([[f], tau])
 
-    def lyapunov(self, meas: Measurement, ref: Reference, ee, M=None, F_d=None) -> float:
-        """The paper's ``V = V1 + V2 + V3`` (eq. 43) along this law's run."""
-        return paper_lyapunov(self, meas, ref, ee, M, F_d)
+    def lyapunov(self, ref: Reference, ee, R: np.ndarray, Theta_r: np.ndarray):
+        """The paper's ``(V1, V2, V3, V)`` (eqs. 30, 37, 41, 43) with the mode's own UAV
+        attitude reference ``Theta_r`` (ZYX, [rad]) and the paper's Lambda gains."""
+        return report_lyapunov(ee, ref, rot_to_euler(R), Theta_r, self.params.paper)
 
     # ------------------------------------------------------------------ coordinated
     def _coordinated(self, meas: Measurement, ref: Reference):
@@ -452,8 +464,9 @@ class Controller:
 
         Q = self._known_forces(R, xi)
         u = self._torques(M, h, Q, f, a_rot)
-        out = ControlOutput(u, self.lyapunov(meas, ref, ee, M, F_d), float(np.linalg.norm(e_E)),
-                            float(np.linalg.norm(e_R)))
+        # V2 with this law's UAV attitude reference: the thrust along F_d, at the UAV's yaw.
+        V1, V2, V3, V = self.lyapunov(ref, ee, R, thrust_attitude_reference(F_d, math.atan2(R[1, 0], R[0, 0])))
+        out = ControlOutput(u, V, float(np.linalg.norm(e_E)), float(np.linalg.norm(e_R)), V1, V2, V3)
         return out, memo
 
     def _offset_nominal(self, R_d: np.ndarray, thrust_dir: np.ndarray) -> np.ndarray:
@@ -510,99 +523,20 @@ class Controller:
         tau_q = Mm @ (gp.joint_kp * (q_d - meas.q) - gp.joint_kd * meas.dq) + G[6:]
         u = np.concatenate([[f], tau_B, tau_q])
         e_E = ref.p - ee.p
-        out = ControlOutput(u, self.lyapunov(meas, ref, ee, M, F), float(np.linalg.norm(e_E)),
-                            float(np.linalg.norm(so3_log(R_d @ ee.R.T))))
+        V1, V2, V3, V = self.lyapunov(ref, ee, R, rot_to_euler(Rc))  # V2 towards its command Rc
+        out = ControlOutput(u, V, float(np.linalg.norm(e_E)),
+                            float(np.linalg.norm(so3_log(R_d @ ee.R.T))), V1, V2, V3)
         return out, memo
 
     # ------------------------------------------------------------------ paper
     def _paper(self, meas: Measurement, ref: Reference):
-        return paper_law(self, meas, ref)
+        """The paper's law (:mod:`.paper_law`); its one state is ``Theta_r`` of eq. 53."""
+        t = paper_terms(self.params, self.chain, self.fast, meas, ref, self.theta_r)
+        V1, V2, V3, V = self.lyapunov(ref, t.ee, t.R, t.Theta_r)
+        err_att = float(np.linalg.norm(so3_log(euler_to_rot(ref.euler) @ t.ee.R.T)))
+        out = ControlOutput(t.u, V, float(np.linalg.norm(ref.p - t.ee.p)), err_att, V1, V2, V3)
+        return out, {"theta_r_u": (list(t.Theta_r), list(t.e_Theta), list(t.Theta_dot))}
 
 
 def _vee(S: np.ndarray) -> np.ndarray:
     return np.array([S[2, 1], S[0, 2], S[1, 0]])
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return np.array([math.remainder(float(v), 2.0 * math.pi) for v in a])
-
-
-def attitude_reference(F_d: np.ndarray, psi: float) -> np.ndarray:
-    """Roll and pitch ``[phi_r, theta_r]`` that point the thrust axis along ``F_d`` (W) at yaw
-    ``psi`` (eq. 53, exact ZYX form): ``R(phi_r, theta_r, psi) e_z = F_d / |F_d|``."""
-    f = float(np.linalg.norm(F_d))
-    if f < 1e-9:
-        return np.zeros(2)
-    s, c = math.sin(psi), math.cos(psi)
-    phi = math.asin(max(-1.0, min(1.0, (F_d[0] * s - F_d[1] * c) / f)))
-    theta = math.atan2(F_d[0] * c + F_d[1] * s, F_d[2])
-    return np.array([phi, theta])
-
-
-def pose_error(ee, ref: Reference) -> np.ndarray:
-    """``e_p = x_Ed - x_E`` with ``x = [p; Theta]`` (eq. 26); Euler differences wrapped."""
-    return np.concatenate([ref.p - ee.p, _wrap(ref.euler - ee.euler)])
-
-
-def paper_filtered_terms(ctrl: Controller, ee, ref: Reference, xi: np.ndarray, with_rate: bool = True):
-    """``e_p`` (26), ``xi_r``, ``dxi_r/dt`` and the joint-space filtered error ``s = xi_r - xi``
-    whose task-space image is ``r_E = de_p/dt + Lambda e_p = D_E s`` (eq. 34)."""
-    lam = ctrl.params.paper.lam
-    e = pose_error(ee, ref)
-    dx_d = np.concatenate([ref.v, ref.euler_rate])
-    ddx_d = np.concatenate([ref.a, ref.euler_acc])
-    D = ee.D_E
-    # D_E has full row rank away from the wrist singularity: D^+ = D^T (D D^T)^-1.
-    D_pinv = np.linalg.solve(D @ D.T, D).T
-    de = dx_d - ee.D_E @ xi
-    xi_r = D_pinv @ (dx_d + lam * e)
-    dxi_r = D_pinv @ (ddx_d + lam * de - ee.dD_E @ xi) if with_rate else None
-    return e, de, xi_r, dxi_r, xi_r - xi
-
-
-def paper_lyapunov(ctrl: Controller, meas: Measurement, ref: Reference, ee,
-                   M: np.ndarray | None = None, F_d: np.ndarray | None = None) -> float:
-    """``V = V1 + V2 + V3`` (eq. 43, as interpreted in docs/controller.md).
-
-    ``V1 = 1/2 e_p^T e_p``; ``V2 = 1/2 s^T M s`` with the filtered error ``s = xi_r - xi``;
-    ``V3 = 1/2 |theta_r - [phi, theta]|^2`` with ``theta_r`` the roll/pitch that points the
-    thrust along the law's desired force ``F_d`` (eq. 53); without ``F_d``, ``V3 = 0``.
-    """
-    xi = meas.xi
-    if M is None:
-        M = ctrl.fast.mass_matrix(meas.q)
-    e, _, _, _, s = paper_filtered_terms(ctrl, ee, ref, xi, with_rate=False)
-    V = 0.5 * float(e @ e) + 0.5 * float(s @ M @ s)
-    if F_d is not None:
-        R = quat_to_rot(meas.quat / np.linalg.norm(meas.quat))
-        eul = rot_to_euler(R)
-        eta = attitude_reference(F_d, float(eul[2])) - eul[:2]
-        V += 0.5 * float(eta @ eta)
-    return V
-
-
-def paper_law(ctrl: Controller, meas: Measurement, ref: Reference):
-    """The paper's law as written (eqs. 26-53), with the interpretations of docs/controller.md:
-
-    ``tau = M dxi_r/dt + C xi_r + G + D_E^T (K r_E + e_p)`` in R^8 (eq. 52), ``u = B_u^+ tau``
-    (which drops the two lateral body forces), plus a roll/pitch PD towards ``theta_r`` of
-    eq. (53) computed from the translational part of ``tau`` in W, so that the lateral force
-    is produced by tilting the thrust.
-    """
-    gp = ctrl.params.paper
-    R, xi, M, h, ee = ctrl._model_terms(meas, with_dD=True)
-    e, de, xi_r, dxi_r, s = paper_filtered_terms(ctrl, ee, ref, xi)
-    C = coriolis_matrix(ctrl.chain, meas.q, xi)
-    G = ctrl.fast.gravity(R.ravel(), meas.q)
-    r_E = ee.D_E @ s
-    tau = M @ dxi_r + C @ xi_r + G + ee.D_E.T @ (gp.k * r_E + e)
-    u = np.concatenate([tau[2:6], tau[6:]])  # B_u^+ tau: B_u = blkdiag(B, I2) selects rows 2..7
-    F_d = R @ tau[:3]
-    eul = rot_to_euler(R)
-    eta = attitude_reference(F_d, float(eul[2])) - eul[:2]
-    J = np.array([ctrl.params.body.I.xx, ctrl.params.body.I.yy])
-    u[1:3] += J * (gp.k_att * eta - gp.k_att_d * meas.omega[:2])
-    V = paper_lyapunov(ctrl, meas, ref, ee, M, F_d)
-    out = ControlOutput(u, V, float(np.linalg.norm(e[:3])),
-                        float(np.linalg.norm(so3_log(euler_to_rot(ref.euler) @ ee.R.T))))
-    return out, {}

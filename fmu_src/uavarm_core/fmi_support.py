@@ -259,6 +259,9 @@ def controller_outputs(out: ControlOutput) -> dict[str, float]:
     """The controller's output variables from a :class:`ControlOutput`."""
     values = {name: float(u) for name, u in zip(U_NAMES, out.u)}
     values["lyapunov.V"] = float(out.V)
+    values["lyapunov.V1"] = float(out.V1)
+    values["lyapunov.V2"] = float(out.V2)
+    values["lyapunov.V3"] = float(out.V3)
     values["err.pos"] = float(out.err_pos)
     values["err.att"] = float(out.err_att)
     return values

@@ -70,7 +70,10 @@ REF_SIGNALS = (
 CONTROLLER_INPUT_SIGNALS = STATE_SIGNALS + REF_SIGNALS
 
 CONTROLLER_OUTPUT_SIGNALS = U_SIGNALS + [
-    ("lyapunov.V", "1", "the paper's Lyapunov function V = V1 + V2 + V3 (eq. 43)"),
+    ("lyapunov.V", "1", "the paper's Lyapunov function V = V1 + V2 + V3 (eq. 43); adds m2, rad2 and m2/s2 as the paper does"),
+    ("lyapunov.V1", "1", "the paper's V1 = 1/2 |e_p|^2 (eq. 30), EE pose error: m2 (position, EE axes) plus rad2 (Euler angles)"),
+    ("lyapunov.V2", "rad2", "the paper's V2 = 1/2 |Theta - Theta_r|^2 (eq. 37), with the mode's own UAV attitude reference Theta_r"),
+    ("lyapunov.V3", "1", "the paper's V3 = 1/2 |r_E|^2 (eq. 41), filtered error r_E = Lambda e_p + e_v: m2/s2 plus rad2/s2"),
     ("err.pos", "m", "EE position error norm"),
     ("err.att", "rad", "EE attitude error angle (geodesic on SO(3))"),
 ]

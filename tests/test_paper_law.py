@@ -1,0 +1,292 @@
+"""The paper's law (uavarm_core.paper_law, controller mode 1) against independent numpy written
+straight from the equations (eqs. 20, 24, 26-33, 46, 52, 53), the cancellation of its
+Lyapunov derivation checked numerically, and its default gains on the plant."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from oracle import tool_pose_in_body
+from uavarm_core import dynamics
+from uavarm_core.chain import arm_chain
+from uavarm_core.closed_loop import LoopConfig, run_loop
+from uavarm_core.controller import Controller, ControllerParams, Measurement, Reference
+from uavarm_core.fastdyn import FastDynamics
+from uavarm_core.lyapunov import paper_lyapunov
+from uavarm_core.paper_law import advance_attitude_reference, paper_terms
+from uavarm_core.paramtools import ParameterError
+
+GAINS = {"paper.lam_p": 1.3, "paper.lam_att": 2.1, "paper.k_p": 1.7, "paper.k_att": 3.2,
+         "paper.gamma": 0.9}
+
+
+def _params(kinematics, **extra):
+    p = ControllerParams()
+    p.mode = 1
+    for k, v in {**GAINS, **extra}.items():
+        setattr(p.paper, k.split(".")[1], v)
+    p.paper.kinematics = kinematics
+    return p
+
+
+def _state(rng, tilt=0.4):
+    eul = rng.uniform([-tilt, -tilt, -3.0], [tilt, tilt, 3.0])
+    R = Rotation.from_euler("ZYX", eul[::-1]).as_matrix()
+    quat_xyzw = Rotation.from_matrix(R).as_quat()
+    meas = Measurement(p=rng.normal(size=3), quat=np.r_[quat_xyzw[3], quat_xyzw[:3]],
+                       v=rng.normal(size=3) * 0.5, omega=rng.normal(size=3) * 0.5,
+                       q=rng.uniform(-0.6, 0.6, 2), dq=rng.normal(size=2) * 0.5)
+    ref = Reference(p=meas.p + rng.normal(size=3) * 0.2, euler=rng.uniform(-0.5, 0.5, 3),
+                    v=rng.normal(size=3) * 0.3, euler_rate=rng.normal(size=3) * 0.3,
+                    a=rng.normal(size=3), euler_acc=rng.normal(size=3))
+    return meas, ref, R, eul
+
+
+def _T(eul):
+    """Eq. 13, written out."""
+    ph, th = eul[0], eul[1]
+    return np.array([[1, math.sin(ph) * math.tan(th), math.cos(ph) * math.tan(th)],
+                     [0, math.cos(ph), -math.sin(ph)],
+                     [0, math.sin(ph) / math.cos(th), math.cos(ph) / math.cos(th)]])
+
+
+def _arm_jacobians_fd(chain, q, h=1e-6):
+    """J_v and J_w (B axes) by central differences of the oracle's forward kinematics."""
+    Jv, Jw = np.zeros((3, 2)), np.zeros((3, 2))
+    _, R0 = tool_pose_in_body(chain, q)
+    for i in range(2):
+        dq = np.zeros(2)
+        dq[i] = h
+        (rp, Rp), (rm, Rm) = tool_pose_in_body(chain, q + dq), tool_pose_in_body(chain, q - dq)
+        Jv[:, i] = (rp - rm) / (2 * h)
+        S = (Rp - Rm) / (2 * h) @ R0.T
+        Jw[:, i] = [S[2, 1], S[0, 2], S[1, 0]]
+    return Jv, Jw
+
+
+def _paper_D_E(chain, R, eul, q):
+    """Eq. 20 as printed (readings A6 main, A7): [[R, 0, R J_v], [0, T, T J_w]]."""
+    Jv, Jw = _arm_jacobians_fd(chain, q)
+    T = _T(eul)
+    D = np.zeros((6, 8))
+    D[:3, :3], D[:3, 6:] = R, R @ Jv
+    D[3:, 3:6], D[3:, 6:] = T, T @ Jw
+    return D
+
+
+def _exact_D_E_fd(chain, p, R, q, xi, h=1e-6):
+    """``x_E_dot`` map by differentiating the oracle's EE pose along each column of xi."""
+    def pose(p_, R_, q_):
+        r, RBE = tool_pose_in_body(chain, q_)
+        RWE = R_ @ RBE
+        eul = Rotation.from_matrix(RWE).as_euler("ZYX")[::-1]
+        return np.concatenate([p_ + R_ @ r, eul])
+
+    D = np.zeros((6, 8))
+    for j in range(8):
+        e = np.zeros(8)
+        e[j] = h
+        def moved(s):
+            return pose(p + s * R @ e[:3], R @ Rotation.from_rotvec(s * e[3:6]).as_matrix(), q + s * e[6:])
+        d = moved(1.0) - moved(-1.0)
+        d[3:] = (d[3:] + np.pi) % (2 * np.pi) - np.pi
+        D[:, j] = d / (2 * h)
+    return D
+
+
+@pytest.mark.parametrize("kinematics", [0, 1])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_tau_and_attitude_reference_match_numpy_from_the_equations(kinematics, seed):
+    rng = np.random.default_rng(seed)
+    params = _params(kinematics)
+    chain = arm_chain(params)
+    meas, ref, R, eul = _state(rng)
+    Theta_r = eul + rng.normal(size=3) * 0.1
+    t = paper_terms(params, chain, FastDynamics(chain, params.g), meas, ref, Theta_r)
+    xi = np.concatenate([meas.v, meas.omega, meas.dq])
+
+    D = _paper_D_E(chain, R, eul, meas.q) if kinematics == 0 else _exact_D_E_fd(chain, meas.p, R, meas.q, xi)
+    np.testing.assert_allclose(t.D_E, D, atol=2e-8)
+    D = t.D_E  # the rate below is checked on its own (test_paper_D_E_rate_is_its_time_derivative)
+
+    # Errors, eqs. 26, 28, 33, from the EE pose of the oracle.
+    r_B, R_BE = tool_pose_in_body(chain, meas.q)
+    R_WE = R @ R_BE
+    p_E = meas.p + R @ r_B
+    eul_E = Rotation.from_matrix(R_WE).as_euler("ZYX")[::-1]
+    W = np.eye(6)
+    W[:3, :3] = R_WE.T
+    wrap = lambda a: (a + np.pi) % (2 * np.pi) - np.pi  # noqa: E731
+    x_dot = D @ xi
+    e_p = W @ np.concatenate([p_E - ref.p, wrap(eul_E - ref.euler)])
+    e_v = W @ (x_dot - np.concatenate([ref.v, ref.euler_rate]))
+    Lam = np.diag([1.3] * 3 + [2.1] * 3)
+    K = np.diag([1.7] * 3 + [3.2] * 3)
+    r_E = Lam @ e_p + e_v
+    np.testing.assert_allclose(t.e_p, e_p, atol=1e-12)
+    np.testing.assert_allclose(t.e_v, e_v, atol=1e-12)
+    np.testing.assert_allclose(t.r_E, r_E, atol=1e-12)
+
+    # Eq. 52 on the readable model (itself held against Pinocchio in test_dynamics.py).
+    Dp = np.linalg.pinv(D)  # equals D^T (D D^T)^-1 for a full-row-rank D
+    np.testing.assert_allclose(D @ Dp, np.eye(6), atol=1e-12)
+    M = dynamics.mass_matrix(chain, meas.q)
+    C = dynamics.coriolis_matrix(chain, meas.q, xi)
+    G = dynamics.gravity_vector(chain, R, meas.q, params.g)
+    d = params.drag
+    Dm = np.diag([d.lin.x, d.lin.y, d.lin.z, d.rot.x, d.rot.y, d.rot.z, params.arm.friction, params.arm.friction])
+    Wb = np.eye(6)
+    Wb[:3, :3] = R_WE
+    x_hat = Dp @ x_dot
+    tau = (C + Dm) @ x_hat + G + M @ Dp @ (np.concatenate([ref.a, ref.euler_acc]) - t.dD_E @ x_hat
+                                           - Wb @ (K @ r_E + e_p + Lam @ e_v))
+    np.testing.assert_allclose(t.tau, tau, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(t.u, t.tau[2:])  # B_u^+ tau drops the lateral forces
+
+    # Eq. 53.
+    e_Th = wrap(eul - Theta_r)
+    np.testing.assert_allclose(t.e_Theta, e_Th, atol=1e-12)
+    np.testing.assert_allclose(t.Theta_r_dot, 0.9 * e_Th + _T(eul) @ meas.omega, atol=1e-12)
+
+
+@pytest.mark.parametrize("kinematics", [0, 1])
+def test_paper_D_E_rate_is_its_time_derivative(kinematics):
+    """Eq. 46 (readings A12, A13): dD_E/dt by central differences along the motion."""
+    rng = np.random.default_rng(5)
+    params = _params(kinematics)
+    chain = arm_chain(params)
+    fast = FastDynamics(chain, params.g)
+    meas, ref, R, _ = _state(rng)
+    h = 1e-6
+
+    def D_at(s):
+        Rs = R @ Rotation.from_rotvec(s * meas.omega).as_matrix()
+        q = Rotation.from_matrix(Rs).as_quat()
+        m = Measurement(meas.p + s * R @ meas.v, np.r_[q[3], q[:3]], meas.v, meas.omega,
+                        meas.q + s * meas.dq, meas.dq)
+        return paper_terms(params, chain, fast, m, ref).D_E
+
+    t = paper_terms(params, chain, fast, meas, ref)
+    np.testing.assert_allclose(t.dD_E, (D_at(h) - D_at(-h)) / (2 * h), atol=1e-7)
+
+
+def _step(chain, g, Dm, tau, s, h):
+    """One RK4 step of the full dynamics with ``tau`` applied in full; s = (p, R, q, xi)."""
+    def f(s):
+        p, R, q, xi = s
+        dxi = dynamics.forward_dynamics(chain, R, q, xi, tau - Dm @ xi, g)
+        w = xi[3:6]
+        Sw = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+        return (R @ xi[:3], R @ Sw, xi[6:], dxi)
+
+    def add(s, k, a):
+        return tuple(x + a * y for x, y in zip(s, k))
+
+    k1 = f(s)
+    k2 = f(add(s, k1, h / 2))
+    k3 = f(add(s, k2, h / 2))
+    k4 = f(add(s, k3, h))
+    return tuple(x + h / 6 * (a + 2 * b + 2 * c + d) for x, a, b, c, d in zip(s, k1, k2, k3, k4))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_lyapunov_rate_cancels_as_section_8_derives(seed):
+    """Exact D_E, xi in its row space, tau applied in full, block-scalar Lambda: the rate of V
+    along the full dynamics is -e_p^T Lambda e_p - e_Theta^T Gamma e_Theta - r_E^T K r_E."""
+    rng = np.random.default_rng(100 + seed)
+    params = _params(1)
+    chain = arm_chain(params)
+    fast = FastDynamics(chain, params.g)
+    meas, ref, R, eul = _state(rng)
+    D0 = paper_terms(params, chain, fast, meas, ref).D_E
+    xi = np.linalg.pinv(D0) @ (D0 @ np.concatenate([meas.v, meas.omega, meas.dq]))  # row space
+    meas = Measurement(meas.p, meas.quat, xi[:3], xi[3:6], meas.q, xi[6:])
+    Theta_r = eul + rng.normal(size=3) * 0.2
+    t = paper_terms(params, chain, fast, meas, ref, Theta_r)
+    np.testing.assert_allclose(t.xi_hat, xi, atol=1e-12)
+
+    def V_at(s_sign, h):
+        p, Rh, q, xih = _step(chain, params.g, t.D, t.tau, (meas.p, R, meas.q, xi), s_sign * h)
+        ee = dynamics.ee_kinematics(chain, p, Rh, q, xih)
+        dt = s_sign * h
+        Th = Rotation.from_matrix(Rh).as_euler("ZYX")[::-1]
+        return paper_lyapunov(
+            ee.R.ravel().tolist(), ee.p.tolist(), ee.euler.tolist(), ee.rate[:3].tolist(), ee.rate[3:].tolist(),
+            (ref.p + dt * ref.v + dt * dt / 2 * ref.a).tolist(),
+            (ref.euler + dt * ref.euler_rate + dt * dt / 2 * ref.euler_acc).tolist(),
+            (ref.v + dt * ref.a).tolist(), (ref.euler_rate + dt * ref.euler_acc).tolist(),
+            Th.tolist(), (Theta_r + dt * t.Theta_r_dot).tolist(), 1.3, 2.1)[3]
+
+    h = 1e-4
+    V_dot = (V_at(1, h) - V_at(-1, h)) / (2 * h)
+    Lam = np.array([1.3] * 3 + [2.1] * 3)
+    K = np.array([1.7] * 3 + [3.2] * 3)
+    expected = -(t.e_p * Lam) @ t.e_p - 0.9 * t.e_Theta @ t.e_Theta - (t.r_E * K) @ t.r_E
+    assert expected < -0.01  # a real decrease, not zero against zero
+    # FD error O(h^2 V''') ~ 1e-7 here; a wrong sign or gain placement is off by O(1)
+    assert V_dot == pytest.approx(expected, rel=1e-5, abs=1e-6)
+
+    # ... and what the plant actually receives, B_u B_u^+ tau, breaks it.
+    tau_cut = t.tau.copy()
+    tau_cut[:2] = 0.0
+    t.tau[:] = tau_cut
+    V_dot_cut = (V_at(1, h) - V_at(-1, h)) / (2 * h)
+    assert abs(V_dot_cut - expected) > 1e-3 * abs(expected)
+
+
+def test_attitude_reference_step_is_exact_for_held_input():
+    Th_r, e, w, gamma = [0.1, -0.2, 3.0], [0.05, 0.3, -0.4], [0.7, -0.1, 0.2], 2.5
+    one = advance_attitude_reference(Th_r, e, w, gamma, 0.01)
+    # fine Euler integration of eq. 53 with Theta = Theta_r + e and Theta_dot held
+    Th = np.array(Th_r) + np.array(e)
+    x = np.array(Th_r, float)
+    n = 100000
+    for _ in range(n):
+        x = x + (0.01 / n) * (gamma * (Th - x) + np.array(w))
+    np.testing.assert_allclose(one, x, atol=1e-8)
+    two = advance_attitude_reference(Th_r, e, w, gamma, 0.005)
+    e2 = list(Th - np.array(two))
+    np.testing.assert_allclose(advance_attitude_reference(two, e2, w, gamma, 0.005), one, atol=1e-15)
+
+
+def test_controller_state_holds_theta_r():
+    rng = np.random.default_rng(3)
+    meas, ref, _, eul = _state(rng, tilt=0.2)
+    a = Controller(_params(0))
+    assert a.get_state()["theta_r"] is None
+    out0 = a.output(meas, ref)
+    assert out0.V2 == 0.0  # Theta_r(0) = Theta(0)
+    for _ in range(3):
+        a.advance(meas, ref, 0.01)
+    s = a.get_state()
+    assert s["theta_r"] is not None and not np.allclose(s["theta_r"], eul)
+    b = Controller(_params(0))
+    b.set_state(s)
+    oa, ob = a.output(meas, ref), b.output(meas, ref)
+    assert oa.V2 > 0.0 and oa.V2 == ob.V2 and oa.V == ob.V
+    np.testing.assert_array_equal(oa.u, ob.u)
+
+
+@pytest.mark.parametrize("name, value", [("paper.kinematics", 2), ("paper.gamma", 0.0),
+                                         ("paper.lam_p", -1.0), ("paper.k_att", math.nan)])
+def test_bad_gains_are_refused_by_name(name, value):
+    p = _params(0)
+    setattr(p.paper, name.split(".")[1], value)
+    with pytest.raises(ParameterError, match=name.replace(".", r"\.")):
+        Controller(p)
+
+
+def test_default_gains_recover_hover_from_a_5_cm_offset():
+    res = run_loop(LoopConfig(scenario="hover", mode=1, t_end=3.0, plant_set={"init.p.x": 0.05}))
+    assert res["error"] is None
+    e = res["err.pos"]
+    assert e[0] == pytest.approx(0.05, rel=1e-6)
+    assert e[-1] < 0.005  # a tenth of the offset after 3 s
+    assert np.all(e[res["time"] >= 1.0] < 0.05)
+    # V1 (the pose error) falls with it; V3 more slowly, through a lightly damped body-pitch
+    # mode whose EE velocity the printed D_E (no lever arm) does not see
+    assert res["lyapunov.V1"][-1] < 0.01 * res["lyapunov.V1"][0]
+    assert res["lyapunov.V"][-1] < 0.1 * res["lyapunov.V"][0]

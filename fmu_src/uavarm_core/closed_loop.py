@@ -62,6 +62,9 @@ class LoopConfig:
 
     ``plant_set`` / ``controller_set`` / ``reference_set`` map dotted parameter names to values
     (the FMU parameter names). ``place`` puts the UAV so that the EE starts on the reference.
+    ``full_tau`` (paper mode only, no FMU counterpart) also applies the two lateral body forces
+    of the paper's ``tau`` that ``u = B_u^+ tau`` drops, as if the body had lateral thrusters:
+    the counterfactual of docs/paper_law.md.
     """
 
     scenario: str | int = "hover"
@@ -72,6 +75,7 @@ class LoopConfig:
     controller_set: dict = field(default_factory=dict)
     reference_set: dict = field(default_factory=dict)
     place: bool = True
+    full_tau: bool = False
 
 
 def run_loop(cfg: LoopConfig, progress=None) -> dict[str, np.ndarray]:
@@ -98,6 +102,12 @@ def run_loop(cfg: LoopConfig, progress=None) -> dict[str, np.ndarray]:
         set_param(cp, k, v)
     plant = PlantModel(pp)
     ctrl = Controller(cp)
+    if cfg.full_tau:
+        from .paper_law import LateralForceDynamics, paper_terms
+
+        if cp.mode != 1:
+            raise ValueError(f"full_tau applies the paper law's tau: it needs mode 1, not {cp.mode}")
+        plant.dyn = LateralForceDynamics(plant.dyn)
     t_end = sc.t_end if cfg.t_end is None else cfg.t_end
     h = cfg.step
     nsteps = int(round(t_end / h))
@@ -117,6 +127,9 @@ def run_loop(cfg: LoopConfig, progress=None) -> dict[str, np.ndarray]:
         rows.append((t, y, r, out))
         if k == nsteps:
             break
+        if cfg.full_tau:
+            lateral = paper_terms(cp, ctrl.chain, ctrl.fast, meas, rr, ctrl.theta_r).tau[:2]
+            plant.dyn.force = (float(lateral[0]), float(lateral[1]))
         try:
             plant.step(h, list(out.u), list(r.wind), list(r.f_ext))
         except RuntimeError as exc:

@@ -250,3 +250,27 @@ def thrust_attitude_reference(F_d: np.ndarray, psi: float) -> np.ndarray:
     phi = math.asin(max(-1.0, min(1.0, (F_d[0] * s - F_d[1] * c) / f)))
     theta = math.atan2(F_d[0] * c + F_d[1] * s, F_d[2])
     return np.array([phi, theta, psi])
+
+
+class LateralForceDynamics:
+    """A forward-dynamics backend that adds held lateral body forces ``[tau_1, tau_2]``.
+
+    It lets the core loop apply the paper's ``tau`` in full, as if the body had lateral
+    thrusters: the assumption of the paper's proof (docs/paper_law.md, the counterfactual).
+    It exists for that analysis only; no FMU uses it.
+
+    Parameters
+    ----------
+    inner : object
+        The plant's backend (``accel(R, q, xi, tau, f_tool_world)``).
+    """
+
+    def __init__(self, inner):
+        self.inner = inner
+        self.force = (0.0, 0.0)  # [N] along x_B, y_B, held over the next plant step
+
+    def accel(self, R, q, xi, tau, f_tool_world=(0.0, 0.0, 0.0)):
+        tau = list(tau)
+        tau[0] += self.force[0]
+        tau[1] += self.force[1]
+        return self.inner.accel(R, q, xi, tau, f_tool_world)

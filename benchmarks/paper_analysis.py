@@ -28,7 +28,9 @@ import scipy.linalg as sla
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "fmu_src"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from results_table import divergence  # noqa: E402
 from uavarm_core.closed_loop import (  # noqa: E402
     LoopConfig,
     measurement_from_outputs,
@@ -258,14 +260,11 @@ def law_along(res: dict, controller_set: dict, every: int = 10) -> dict:
 
 
 def summarise_run(res: dict, t_from: float = 5.0) -> dict:
-    """Bounded (finished, EE error below 1 m throughout), the first time of a 10 cm EE
-    error, and the metrics over ``[t_from, end]``."""
-    e = res["err.pos"]
-    over = np.nonzero(e > 0.1)[0]
-    bounded = res["error"] is None and bool(np.all(e < 1.0))
+    """Bounded and the first time of a 10 cm EE error (as the results table reports them),
+    and the metrics over ``[t_from, end]``."""
+    bounded, t_mark = divergence(res)
     m = tracking_metrics(res, t_from) if res["time"].size and res["time"][-1] >= t_from else {}
-    return {"bounded": bounded, "t_10cm": float(res["time"][over[0]]) if over.size else math.inf,
-            "error": res["error"], **m}
+    return {"bounded": bounded, "t_10cm": t_mark, "error": res["error"], **m}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -309,6 +308,15 @@ def section_zeros(out, A, B, hv):
     zs = transmission_zeros(A, B, C)
     out(f"finite zeros (rad/s): {fmt_eigs(zs)}")
     out(f"in the right half-plane: {fmt_eigs([s for s in zs if s.real > 1e-6])}")
+    # The printed D_E (no lever arm) is, at hover, the rate of y = [p + J_v q; Theta + J_w q]:
+    # the EE pose without the swing of the arm under a body rotation.
+    m = hv.measurement(hv.x0)
+    R = quat_to_rot(m.quat)
+    t = hv.ctrl.fast.ee_terms(R.ravel(), m.p, m.q, np.zeros(8))
+    Cp = np.zeros((6, 16))
+    Cp[:3, :3], Cp[:3, 6:8] = R, R @ t["J_v"]
+    Cp[3:, 3:6], Cp[3:, 6:8] = np.eye(3), t["J_w"]
+    out(f"zeros of u -> y with dy/dt = D_E(printed) xi at hover (rad/s): {fmt_eigs(transmission_zeros(A, B, Cp))}")
 
 
 def section_null_space(out):
@@ -337,7 +345,11 @@ def section_circle(out, workers_note=""):
     for label, kw in (("paper law, defaults (u = B_u^+ tau)", dict()),
                       ("paper law, defaults, D_E exact", dict(controller_set={"paper.kinematics": 1})),
                       ("tau in full, D_E exact", dict(full_tau=True, controller_set={"paper.kinematics": 1})),
-                      ("tau in full, D_E as printed", dict(full_tau=True, controller_set={"paper.kinematics": 0}))):
+                      ("tau in full, D_E as printed", dict(full_tau=True, controller_set={"paper.kinematics": 0})),
+                      ("tau in full, D_E exact, Lambda = 2, K = 4",
+                       dict(full_tau=True, controller_set={**GAIN_SETS["Lambda = 2, K = 4"], "paper.kinematics": 1})),
+                      ("tau in full, D_E as printed, Lambda = 2, K = 4",
+                       dict(full_tau=True, controller_set={**GAIN_SETS["Lambda = 2, K = 4"], "paper.kinematics": 0}))):
         t0 = time.perf_counter()
         res = run_loop(LoopConfig(scenario="circle", mode=1, **kw))
         s = summarise_run(res)

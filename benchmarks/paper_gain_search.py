@@ -12,7 +12,8 @@ checks the affine model against a sixth, and then evaluates every set of the gri
 under the 1 ms zero-order hold. A set is stable if both are (all real parts < 0 and the
 spectral radius < 1). It prints the count, the sets with the largest stability margin and the
 verdict on any set given with ``--check``. ``Gamma`` is not searched: ``Theta_r`` enters
-neither ``tau`` nor ``u``.
+neither ``tau`` nor ``u``. ``--circle`` also flies the circle (core loop, 1 ms) with the
+checked sets and the widest-margin set of the printed ``D_E``, and prints their EE RMSE.
 """
 from __future__ import annotations
 
@@ -26,7 +27,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from paper_analysis import H, Hover, law_gain, plant_linearisation, zoh  # noqa: E402
+from paper_analysis import H, Hover, law_gain, plant_linearisation, summarise_run, zoh  # noqa: E402
+from uavarm_core.closed_loop import LoopConfig, run_loop  # noqa: E402
 
 DEFAULT_VALUES = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
 # The gain sets that identify the affine model: (lam_p, lam_att, k_p, k_att).
@@ -76,12 +78,15 @@ def main(argv=None) -> int:
     ap.add_argument("--check", action="append", default=["0.5,30,2,30"],
                     help="a set lam_p,lam_att,k_p,k_att to report on (repeatable)")
     ap.add_argument("--top", type=int, default=5)
+    ap.add_argument("--circle", action="store_true",
+                    help="also fly the circle with the checked sets and the widest-margin set")
     args = ap.parse_args(argv)
     values = [float(v) for v in args.values.split(",")]
     t0 = time.perf_counter()
     A, B = plant_linearisation(Hover())
     Phi, Gam = zoh(A, B, H)
     grid = list(itertools.product(values, repeat=4))
+    widest = None
     for kin, label in ((0, "D_E as printed (paper.kinematics = 0)"), (1, "D_E exact (paper.kinematics = 1)")):
         law = AffineLaw(kin)
         res = [(g, *evaluate(A, B, Phi, Gam, law, g)) for g in grid]
@@ -90,6 +95,8 @@ def main(argv=None) -> int:
         print(f"{len(stable)} of {len(grid)} gain sets stable at hover "
               f"(continuous and 1 ms ZOH), grid {values}")
         best = sorted(res, key=lambda r: r[1])[: args.top]
+        if kin == 0:
+            widest = best[0][0]
         print("largest margins (lam_p, lam_att, k_p, k_att: max real part 1/s, ZOH radius):")
         for g, mr, rho in best:
             print(f"  {g}: {mr:+.4f}, {rho:.6f}")
@@ -99,6 +106,13 @@ def main(argv=None) -> int:
             print(f"set {g}: max real part {mr:+.4f} 1/s, ZOH radius {rho:.6f} -> "
                   f"{'stable' if mr < 0 and rho < 1 else 'unstable'}")
         print()
+    if args.circle:
+        print("## the circle with D_E as printed (EE position over 5-20 s)")
+        for g in [tuple(float(v) for v in c.split(",")) for c in args.check] + [widest]:
+            s = summarise_run(run_loop(LoopConfig(scenario="circle", mode=1, controller_set=_gains(0, g))))
+            verdict = (f"RMSE {s['pos_rmse'] * 1e3:.2f} mm, max {s['pos_max'] * 1e3:.2f} mm"
+                       if s["bounded"] else "diverged")
+            print(f"  {g}: {verdict}")
     print(f"({time.perf_counter() - t0:.1f} s wall)")
     return 0
 

@@ -286,7 +286,44 @@ def test_default_gains_recover_hover_from_a_5_cm_offset():
     assert e[0] == pytest.approx(0.05, rel=1e-6)
     assert e[-1] < 0.005  # a tenth of the offset after 3 s
     assert np.all(e[res["time"] >= 1.0] < 0.05)
-    # V1 (the pose error) falls with it; V3 more slowly, through a lightly damped body-pitch
-    # mode whose EE velocity the printed D_E (no lever arm) does not see
+    # V1 (the pose error) falls with it; V3 (the filtered error) more slowly
     assert res["lyapunov.V1"][-1] < 0.01 * res["lyapunov.V1"][0]
     assert res["lyapunov.V"][-1] < 0.1 * res["lyapunov.V"][0]
+
+
+def test_every_mode_reports_the_same_V1_V3_and_its_own_V2():
+    rng = np.random.default_rng(21)
+    meas, ref, R, _ = _state(rng, tilt=0.2)
+    outs = {}
+    for mode in (0, 1, 2):
+        p = _params(0)
+        p.mode = mode
+        outs[mode] = Controller(p).output(meas, ref)
+    chain = arm_chain(ControllerParams())
+    r_B, R_BE = tool_pose_in_body(chain, meas.q)
+    e_pos = (R @ R_BE).T @ (meas.p + R @ r_B - ref.p)
+    eul_E = Rotation.from_matrix(R @ R_BE).as_euler("ZYX")[::-1]
+    e_att = (eul_E - ref.euler + np.pi) % (2 * np.pi) - np.pi
+    V1 = 0.5 * (e_pos @ e_pos + e_att @ e_att)
+    for mode, o in outs.items():
+        assert o.V1 == pytest.approx(V1, rel=1e-12)
+        assert o.V3 == pytest.approx(outs[1].V3, rel=1e-12)  # exact EE rate in every mode
+        assert o.V == o.V1 + o.V2 + o.V3
+    assert outs[1].V2 == 0.0  # Theta_r(0) = Theta(0)
+    assert outs[0].V2 > 1e-4 and outs[2].V2 > 1e-4 and outs[0].V2 != outs[2].V2
+
+
+def test_full_tau_adds_the_lateral_forces_and_needs_paper_mode():
+    from uavarm_core.paper_law import LateralForceDynamics
+
+    chain = arm_chain(ControllerParams())
+    fast = FastDynamics(chain, 9.81)
+    dyn = LateralForceDynamics(fast)
+    dyn.force = (0.3, -0.2)
+    R = list(np.eye(3).ravel())
+    tau = [0.0, 0.0, 17.0, 0.01, 0.0, 0.0, 0.0, 0.02]
+    got = dyn.accel(R, [0.1, 0.2], [0.0] * 8, tau)
+    want = fast.accel(R, [0.1, 0.2], [0.0] * 8, [0.3, -0.2] + tau[2:])
+    np.testing.assert_array_equal(got, want)
+    with pytest.raises(ValueError, match="mode 1"):
+        run_loop(LoopConfig(scenario="hover", mode=0, t_end=0.01, full_tau=True))

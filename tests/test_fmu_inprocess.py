@@ -273,7 +273,7 @@ def _meas_ref(values):
     return measurement_from_outputs(values), fmi_support.reference_from_inputs(values)
 
 
-@pytest.mark.parametrize("mode", [0, 2])
+@pytest.mark.parametrize("mode", [0, 1, 2])
 def test_controller_outputs_equal_the_core_before_and_after_steps(mode):
     s = InProcess(Ctrl)
     s.slave.setup_experiment(0.0, None, None)
@@ -356,9 +356,10 @@ def test_controller_bad_parameter(name, value, words):
     assert all(math.isfinite(v) for v in s.get(CONTROLLER_OUTPUTS))
 
 
-def test_controller_state_round_trip_is_bit_for_bit():
+@pytest.mark.parametrize("mode", [0, 1])
+def test_controller_state_round_trip_is_bit_for_bit(mode):
     s = InProcess(Ctrl)
-    s.initialize(inputs=_controller_inputs(0))
+    s.initialize({"mode": mode}, inputs=_controller_inputs(0))
     for k in range(3):
         s.set(_controller_inputs(k))
         s.slave.do_step(k * H, H)
@@ -374,7 +375,7 @@ def test_controller_state_round_trip_is_bit_for_bit():
 
     first = run(s)
     fresh = InProcess(Ctrl)
-    fresh.initialize()
+    fresh.initialize({"mode": mode})
     fresh.slave._set_fmu_state(Ctrl._fmu_state_from_bytes(blob))
     assert run(fresh) == first
 

@@ -11,7 +11,14 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from uavarm_core import scalar
-from uavarm_core.lyapunov import attitude_error, paper_errors, paper_lyapunov, wrap_angle
+from uavarm_core.lyapunov import (
+    attitude_error,
+    paper_errors,
+    paper_lyapunov,
+    rotation_euler,
+    thrust_attitude_reference,
+    wrap_angle,
+)
 
 
 def _wrap_np(a):
@@ -162,3 +169,28 @@ def test_runs_on_traced_scalars_with_the_float_result():
                             _Sym(c["lp"]), _Sym(c["la"]))
     assert _Sym.ops > 100  # it really went through the tracer
     assert [t.value for t in traced] == list(floats)  # bit for bit
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_thrust_attitude_reference_points_the_thrust_along_the_force(seed):
+    rng = np.random.default_rng(seed)
+    F = rng.normal(size=3) + np.array([0.0, 0.0, 3.0])
+    psi = rng.uniform(-3, 3)
+    phi, theta, psi_r = thrust_attitude_reference(*F, psi)
+    assert psi_r == psi
+    R = Rotation.from_euler("ZYX", [psi, theta, phi]).as_matrix()
+    np.testing.assert_allclose(R[:, 2], F / np.linalg.norm(F), atol=1e-14)
+    assert thrust_attitude_reference(0.0, 0.0, 0.0, 0.7) == (0.0, 0.0, 0.7)
+    # traced: the same floats, and the zero-force guard is a select, not an if
+    traced = thrust_attitude_reference(*[_Sym(v) for v in F], _Sym(psi))
+    assert [t.value for t in traced] == [phi, theta, psi]
+
+
+def test_rotation_euler_matches_scipy():
+    rng = np.random.default_rng(7)
+    for _ in range(5):
+        eul = rng.uniform([-3, -1.5, -3], [3, 1.5, 3])
+        R = Rotation.from_euler("ZYX", eul[::-1]).as_matrix()
+        np.testing.assert_allclose(rotation_euler(list(R.ravel())), eul, atol=1e-12)
+    with pytest.raises(ValueError, match="9 entries"):
+        rotation_euler([1.0, 0.0])

@@ -28,6 +28,7 @@ import numpy as np
 
 from .dynamics import arm_ee_kinematics, coriolis_matrix
 from .lyapunov import attitude_error, paper_errors, paper_lyapunov
+from .lyapunov import thrust_attitude_reference as _thrust_attitude
 from .paramtools import ParameterError, param
 from .rotation import euler_rate_matrix, euler_rate_matrix_dot, quat_to_rot, rot_to_euler, skew
 
@@ -237,19 +238,13 @@ def report_lyapunov(ee, ref, Theta, Theta_r, gains: PaperGains) -> tuple[float, 
 
 
 def thrust_attitude_reference(F_d: np.ndarray, psi: float) -> np.ndarray:
-    """``[phi_r, theta_r, psi]``: the roll and pitch that point the thrust axis along ``F_d``
-    (W) at the yaw ``psi``, i.e. ``R(phi_r, theta_r, psi) e_z = F_d / |F_d|`` (exact ZYX).
+    """``[phi_r, theta_r, psi]`` (3,), [rad]: the roll and pitch that point the thrust axis
+    along ``F_d`` (W, [N]) at the yaw ``psi``; :func:`.lyapunov.thrust_attitude_reference`.
 
     This is the UAV attitude reference of a law that tilts its thrust towards a desired force
-    (the coordinated mode); without a force (``|F_d| < 1e-9 N``) it is level.
+    (the coordinated mode).
     """
-    f = float(np.linalg.norm(F_d))
-    if f < 1e-9:
-        return np.array([0.0, 0.0, psi])
-    s, c = math.sin(psi), math.cos(psi)
-    phi = math.asin(max(-1.0, min(1.0, (F_d[0] * s - F_d[1] * c) / f)))
-    theta = math.atan2(F_d[0] * c + F_d[1] * s, F_d[2])
-    return np.array([phi, theta, psi])
+    return np.array(_thrust_attitude(float(F_d[0]), float(F_d[1]), float(F_d[2]), float(psi)))
 
 
 class LateralForceDynamics:

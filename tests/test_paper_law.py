@@ -193,7 +193,7 @@ def _step(chain, g, Dm, tau, s, h):
 
 
 @pytest.mark.parametrize("seed", range(4))
-def test_lyapunov_rate_cancels_as_section_8_derives(seed):
+def test_lyapunov_rate_cancels_as_eqs_51_to_54_derive(seed):
     """Exact D_E, xi in its row space, tau applied in full, block-scalar Lambda: the rate of V
     along the full dynamics is -e_p^T Lambda e_p - e_Theta^T Gamma e_Theta - r_E^T K r_E."""
     rng = np.random.default_rng(100 + seed)

@@ -27,6 +27,7 @@ import numpy as np
 from .chain import arm_chain
 from .dynamics import arm_ee_kinematics
 from .fastdyn import FastDynamics
+from .lyapunov import rotation_euler
 from .filters import CommandFilter, LowPass
 from .paper_law import (
     PaperGains,
@@ -523,7 +524,7 @@ class Controller:
         tau_q = Mm @ (gp.joint_kp * (q_d - meas.q) - gp.joint_kd * meas.dq) + G[6:]
         u = np.concatenate([[f], tau_B, tau_q])
         e_E = ref.p - ee.p
-        V1, V2, V3, V = self.lyapunov(ref, ee, R, rot_to_euler(Rc))  # V2 towards its command Rc
+        V1, V2, V3, V = self.lyapunov(ref, ee, R, rotation_euler(Rc.ravel().tolist()))  # V2 towards Rc
         out = ControlOutput(u, V, float(np.linalg.norm(e_E)),
                             float(np.linalg.norm(so3_log(R_d @ ee.R.T))), V1, V2, V3)
         return out, memo

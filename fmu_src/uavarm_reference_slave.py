@@ -11,6 +11,7 @@ A missing or malformed file is logged at exitInitializationMode (file, line, wha
 and every step is refused.
 """
 import copy
+import math
 import os
 
 import uavarm_boot
@@ -82,6 +83,13 @@ class UAVARMReference(boot.CoreSlave):
 
     def _step(self, t, h):
         t_next = t + h
+        # A master that counts t0 + k h (the kit's, and the core loop) reads the next outputs
+        # at that instant, which t + h can miss by an ulp: sample on that grid when t lies on
+        # it, so the reference is the same number on every path.
+        k = round((t_next - self._t0) / h)
+        on_grid = self._t0 + k * h
+        if abs(on_grid - t_next) <= 4.0 * math.ulp(t_next):
+            t_next = on_grid
         self._y = self._sample(self._gen, t_next)
         self._t = t_next
         return True

@@ -226,6 +226,8 @@ class Controller:
         self.tilt_filter = CommandFilter(c.tilt_filter, 3)
         self.offset_corr = LowPass(c.offset_tau, 3)
         self.pose_filter = CommandFilter(params.decoupled.ref_filter, 4)
+        self._filters = (self.offset_filter, self.offset_filter1, self.tilt_filter, self.offset_corr,
+                         self.pose_filter)
         self.integral = [0.0, 0.0, 0.0]
         self._D_lin = np.diag([params.drag.lin.x, params.drag.lin.y, params.drag.lin.z])
         self._last = None
@@ -286,12 +288,22 @@ class Controller:
             self._last_key = self._key(meas, ref)
             return ControlOutput(u, 0.0, 0.0, 0.0)
         mode = self.params.mode
-        if mode == 0:
-            out, memo = self._coordinated(meas, ref)
-        elif mode == 1:
-            out, memo = self._paper(meas, ref)
-        else:
-            out, memo = self._decoupled(meas, ref)
+        unstarted = [f for f in self._filters if not f.ready]
+        try:
+            if mode == 0:
+                out, memo = self._coordinated(meas, ref)
+            elif mode == 1:
+                out, memo = self._paper(meas, ref)
+            else:
+                out, memo = self._decoupled(meas, ref)
+        finally:
+            # A law starts a filter at its first input; that start belongs to the inputs the
+            # loop steps with (advance), not to whatever a host read the outputs with first
+            # (an FMU's input start values at initialization): output() leaves it unstarted.
+            started = [f for f in unstarted if f.ready]
+            for f in started:
+                f.ready = False
+        memo = {**memo, "started": started}
         if not np.all(np.isfinite(out.u)):
             raise ControllerError(f"control law produced a non-finite input {out.u.tolist()}")
         self._last = memo
@@ -310,6 +322,8 @@ class Controller:
             self.output(meas, ref)
         memo = self._last
         self._last = None
+        for f in memo.get("started", ()):
+            f.ready = True  # from the start output() computed for these inputs
         if "offset_u" in memo:
             self.offset_filter.advance(memo["offset_u"], dt)
             self.offset_filter1.advance(memo["offset1_u"], dt)

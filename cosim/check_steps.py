@@ -21,6 +21,7 @@ import csv
 import math
 import shutil
 import sys
+import zipfile
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -222,10 +223,10 @@ def _set_values(run: LoggedSlave, variables, values, t: float):
 
 def _convert(v, value):
     try:
-        out = fmi_value(v.type, value)
+        # a str for a String: FMPy's setString encodes it (it raises on bytes)
+        return fmi_value(v.type, value)
     except ValueError:
         raise StepCheckConfigError(f"parameter {v.name} = {value!r} is not a valid {v.type}") from None
-    return out.encode("utf-8") if v.type == "String" else out
 
 
 def _run_one(md, unzip, fmu_name, h, t0, t_end, every, params, in_vrs, schedule, initial_inputs, out_vrs):
@@ -318,7 +319,12 @@ def check_steps(fmu_path, steps: Sequence[float] = DEFAULT_STEPS, *, stop_time: 
         raise StepCheckConfigError(f"steps {steps}: each step once")
     if not tol >= 0.0:
         raise StepCheckConfigError(f"tol {tol!r} must be >= 0")
-    md = read_model_description(str(fmu_path))
+    try:
+        md = read_model_description(str(fmu_path))
+    except zipfile.BadZipFile:
+        raise StepCheckConfigError(f"{fmu_path} is not an FMU (not a zip archive)") from None
+    except Exception as exc:  # FMPy raises plain exceptions for a bad modelDescription
+        raise StepCheckConfigError(f"{fmu_path}: cannot read its modelDescription.xml: {exc}") from None
     if md.fmiVersion != "2.0" or md.coSimulation is None:
         raise StepCheckConfigError(f"{fmu_path.name} is not an FMI 2.0 co-simulation FMU")
     by_name = {v.name: v for v in md.modelVariables}
@@ -423,8 +429,15 @@ def _parse_steps(text: str) -> tuple:
     return steps
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a usage error in one line (exit status 2)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: {message} (see '{self.prog} -h')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _OneLineParser(
         prog="uavarm check-steps",
         description="Run an FMI 2.0 co-simulation FMU alone with several communication steps on the "
                     "same input signal and compare its Real outputs at the shared instants. Exit "

@@ -2,9 +2,12 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import math
+import re
 import sys
 import time
+import traceback
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -48,6 +51,8 @@ class _Progress:
     """tqdm bar that appears only once a run has lasted more than a second."""
 
     def __init__(self, total: int, desc: str, enabled: bool = True):
+        # Only on a terminal: in a log or a pipe every redraw would be a line of its own.
+        enabled = enabled and sys.stderr.isatty()
         self.total, self.desc, self.enabled = total, desc, enabled
         self.t0 = time.perf_counter()
         self.bar = None
@@ -72,14 +77,20 @@ class _Progress:
 
 def run_scenario(name, *, mode="coordinated", t_end=None, step=None, sets=(), out=DEFAULT_OUT,
                  dist=DEFAULT_DIST, plots=True, gif=False, algorithm="gauss-seidel", quiet=False):
-    """Run one scenario through the FMUs; returns (RunResult, metrics dict, output folder)."""
+    """Run one scenario through the FMUs; returns (RunResult, metrics dict, output folder).
+
+    The folder is ``<out>/<scenario>_<mode>``, with the overrides appended when there are
+    any (so a run with ``--set`` never overwrites the nominal one). It is created only once
+    the scenario is set up, so a refused run leaves nothing behind.
+    """
     _ensure_core_on_path()
+    from uavarm_core.closed_loop import measurement_window as scenario_window
+
     from .master import Master
     from .metrics import ee_metrics
     from .scenarios import scenario_run
 
-    folder = Path(out) / f"{name}_{mode}"
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = Path(out) / results_folder_name(name, mode, sets)
     run = scenario_run(name, Path(dist), mode=mode, t_end=t_end, step=step, overrides=list(sets),
                        csv=folder / "results.csv", algorithm=algorithm)
     progress = _Progress(run.config.n_steps, f"{name} ({mode})", enabled=not quiet)
@@ -87,21 +98,48 @@ def run_scenario(name, *, mode="coordinated", t_end=None, step=None, sets=(), ou
         result = Master(run.config).run(progress=progress)
     finally:
         progress.close()
-    metrics = {}
+        _remove_if_empty(folder)
+    metrics = {"window": run.window,
+               "scenario_window": scenario_window(name, run.config.stop_time)}
     if result.data.size:
         f_max = _param(run.config, "plant", "rotor.f_max", 10.0)
-        metrics = ee_metrics(result.data, run.window, f_max)
-        metrics["f_max"] = f_max
-    metrics["window"] = run.window
+        window = run.window
+        if window is not None and not result.ok:  # measured up to where the run stopped
+            window = (window[0], min(window[1], float(result.data["time"][-1])))
+            metrics["window"] = window if window[1] > window[0] else None
+        found = ee_metrics(result.data, window or (0.0, run.config.stop_time), f_max)
+        if metrics["window"] is None:  # the thrust covers the whole run; errors need the window
+            found = {k: v for k, v in found.items() if k.startswith("thrust")}
+        metrics.update(found, f_max=f_max)
     if plots and result.data.size > 1:
         from .plots import animate_run, plot_run
 
         limits = {"f_max": metrics.get("f_max", 10.0),
                   "tau_max": _param(run.config, "plant", "arm.tau_max", 5.0)}
-        plot_run(result.data, folder, title=f"{name}, {mode} mode", limits=limits)
+        plot_run(result.data, folder, title=f"{name}, {mode} mode", limits=limits, window=run.window)
         if gif:
             animate_run(result.data, folder / "animation.gif")
     return result, metrics, folder
+
+
+def results_folder_name(name: str, mode: str, sets=()) -> str:
+    """``<scenario>_<mode>``, plus the overrides in a file-system-safe form when there are any."""
+    base = f"{name}_{mode}"
+    if not sets:
+        return base
+    text = "__".join(sets)
+    safe = re.sub(r"[^A-Za-z0-9._=+-]+", "_", text)
+    if len(safe) > 80 or safe != text:
+        # long or path-like values (a waypoint file): keep it readable, keep it unique
+        safe = f"{safe[:60]}_{hashlib.sha1(text.encode()).hexdigest()[:8]}"
+    return f"{base}__{safe}"
+
+
+def _remove_if_empty(folder: Path) -> None:
+    try:
+        folder.rmdir()  # only succeeds on an empty folder
+    except OSError:
+        pass
 
 
 def _param(cfg, inst, name, default):
@@ -118,17 +156,25 @@ def _param(cfg, inst, name, default):
 def summary(name, mode, result, metrics, folder) -> str:
     sim_t = result.steps * (result.data["time"][1] - result.data["time"][0]) if result.data.size > 1 else 0.0
     rtf = sim_t / result.wall_time if result.wall_time > 0 else math.nan
-    w = metrics.get("window", (math.nan, math.nan))
+    w = metrics.get("window")
     lines = [f"scenario {name}, {mode} mode: " + ("finished" if result.ok else "FAILED")]
-    if "pos_rmse" in metrics:
+    finite = all(math.isfinite(metrics.get(k, math.nan)) for k in ("pos_rmse", "pos_max", "att_rmse", "att_max"))
+    if w is None and "scenario_window" in metrics:
+        s0 = metrics["scenario_window"][0]
+        how = "ends" if result.ok else "stopped"
+        lines.append(f"  EE errors not measured: the run {how} at {sim_t:g} s, before {name}'s "
+                     f"measurement window ({s0:g} s on) begins")
+    elif "pos_rmse" in metrics and finite:
         lines += [
             f"  EE position error over {w[0]:g}-{w[1]:g} s: RMSE {metrics['pos_rmse'] * 1e3:.3f} mm, "
             f"max {metrics['pos_max'] * 1e3:.3f} mm",
             f"  EE attitude error over {w[0]:g}-{w[1]:g} s: RMSE {math.degrees(metrics['att_rmse']):.4f} deg, "
             f"max {math.degrees(metrics['att_max']):.4f} deg",
-            f"  peak rotor thrust {metrics['thrust_peak']:.2f} N of {metrics['f_max']:g} N "
-            f"(a rotor at a thrust limit {100 * metrics.get('thrust_sat_frac', 0.0):.1f} % of the time)",
         ]
+    if math.isfinite(metrics.get("thrust_peak", math.nan)):
+        lines.append(
+            f"  peak rotor thrust over the whole run {metrics['thrust_peak']:.2f} N of {metrics['f_max']:g} N "
+            f"(a rotor at a thrust limit {100 * metrics.get('thrust_sat_frac', 0.0):.1f} % of the time)")
     lines += [f"  simulated {sim_t:.3f} s in {result.wall_time:.1f} s wall: real-time factor {rtf:.2f}",
               f"  results in {folder}"]
     if not result.ok:
@@ -165,9 +211,11 @@ def cmd_check_steps(argv) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="uavarm", description="UAVARM co-simulation kit")
+    ap = OneLineParser(prog="uavarm", description="UAVARM co-simulation kit")
     ap.add_argument("--dist", default=str(DEFAULT_DIST), help="folder of the FMUs (default: %(default)s)")
-    sub = ap.add_subparsers(dest="command", required=True)
+    ap.add_argument("--debug", action="store_true",
+                    help="show the Python traceback of an error (anywhere on the command line)")
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     sub.add_parser("build", help="build the three FMUs and the SSP")
     sub.add_parser("list", help="list the scenarios")
     r = sub.add_parser("run", help="run a scenario through the FMUs")
@@ -190,19 +238,56 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """Exit status 0: done; 1: a run or check failed; 2: a usage error (bad command, option,
+    scenario, parameter or file). Errors are one line; ``--debug`` adds the traceback."""
     argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
     # check-steps has its own argument interface; hand it everything after the command.
     if "check-steps" in argv:
         i = argv.index("check-steps")
-        return cmd_check_steps(argv[i + 1:])
-    args = build_parser().parse_args(argv)
-    handlers = {"build": cmd_build, "list": cmd_list, "run": cmd_run, "validate": cmd_validate,
-                "demo": cmd_demo}
+        command, handler, args = "check-steps", cmd_check_steps, argv[i + 1:]
+    else:
+        parsed = build_parser().parse_args(argv)
+        handlers = {"build": cmd_build, "list": cmd_list, "run": cmd_run, "validate": cmd_validate,
+                    "demo": cmd_demo}
+        command, handler, args = parsed.command, handlers[parsed.command], parsed
     try:
-        return handlers[args.command](args)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"uavarm {args.command}: {exc}", file=sys.stderr)
-        return 2
+        return handler(args)
+    except KeyboardInterrupt:
+        print(f"uavarm {command}: interrupted", file=sys.stderr)
+        return 1
+    except Exception as exc:  # the one place that turns any error into one line
+        if debug:
+            traceback.print_exc()
+        usage = isinstance(exc, _usage_errors())
+        text = " ".join(str(exc).split()) if usage else str(exc).strip()
+        kind = "" if usage or isinstance(exc, ValueError) else f"{type(exc).__name__}: "
+        hint = "" if debug or usage else " (run with --debug for the traceback)"
+        print(f"uavarm {command}: {kind}{text}{hint}", file=sys.stderr)
+        return 2 if usage else 1
+
+
+def _usage_errors() -> tuple:
+    """What the user gave that cannot run: exit status 2."""
+    from .config import ConfigError
+    from .scenarios import ScenarioError
+
+    found = [ConfigError, ScenarioError, FileNotFoundError]
+    try:
+        from .plots import PlotOptionError
+
+        found.append(PlotOptionError)
+    except ImportError:
+        pass
+    return tuple(found)
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a usage error in one line (and exit status 2)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: {message} (see '{self.prog} -h')\n")
 
 
 if __name__ == "__main__":

@@ -289,8 +289,8 @@ class Master:
             setter = {"Real": inst.fmu.setReal, "Integer": inst.fmu.setInteger,
                       "Boolean": inst.fmu.setBoolean, "String": inst.fmu.setString}[v.type]
             try:
+                # a str for a String: FMPy's setString encodes it (it raises on bytes)
                 val = fmi_value(v.type, value)
-                val = val.encode("utf-8") if v.type == "String" else val
             except ValueError:
                 raise MasterError(inst.name, "set parameter", t0, None, inst.log,
                                   f"{pname} = {value!r} is not a valid {v.type}") from None

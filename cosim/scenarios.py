@@ -8,17 +8,21 @@ Plant FMU's parameters, so this module needs only the FMUs.
 """
 from __future__ import annotations
 
+import math
+import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
 
-from uavarm_core.reference import SCENARIOS, get_scenario
+from uavarm_core.reference import (SCENARIO_BY_NAME, SCENARIOS, WAYPOINT_HOLD, WaypointError,
+                                   get_scenario, load_waypoints)
 
 from .config import FMUConfig, MasterConfig
+from .instance import LoggedSlave, MasterError
 from .master import connect_by_name
+from .values import fmi_value
 
 FMU_FILES = {"plant": "UAVARMPlant.fmu", "controller": "UAVARMController.fmu",
              "reference": "UAVARMReference.fmu"}
@@ -36,7 +40,7 @@ class ScenarioRun:
     name: str
     mode: str
     config: MasterConfig
-    window: tuple[float, float]
+    window: tuple[float, float] | None
 
 
 def fmu_paths(dist: Path) -> dict[str, Path]:
@@ -52,42 +56,109 @@ def _start_values(path: Path) -> dict:
     return {v.name: v.start for v in md.modelVariables if v.causality == "parameter"}
 
 
-def reference_initial_pose(path: Path, parameters: dict) -> tuple[list[float], list[float]]:
-    """EE position and Euler angles the Reference FMU outputs at t = 0 for ``parameters``."""
+@dataclass
+class ReferenceStart:
+    """What the Reference FMU says at t = 0 for a parameter set.
+
+    Attributes
+    ----------
+    p : list of float, shape (3,), [m]
+        EE reference position in W.
+    euler : list of float, shape (3,), [rad]
+        EE reference ZYX Euler angles.
+    waypoints : uavarm_core.reference.Waypoints or None
+        The parsed ``waypoints.file`` of the waypoint scenario, found where the FMU finds it.
+    """
+
+    p: list
+    euler: list
+    waypoints: object = None
+
+
+def reference_start(path: Path, parameters: dict) -> ReferenceStart:
+    """Initialise the Reference FMU with ``parameters`` and read its pose at t = 0.
+
+    Raises
+    ------
+    ScenarioError
+        The FMU refused the parameters (e.g. a missing or malformed waypoint file): the
+        message is the FMU's own (file, line and reason for a waypoint file).
+    """
     md = read_model_description(str(path))
     unzip = extract(str(path))
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="pose")
     vr = {v.name: v for v in md.modelVariables}
+    slave = LoggedSlave(md, unzip, "reference", instance_name="pose", error=ScenarioFMUError)
+    names = ["ref.p.x", "ref.p.y", "ref.p.z", "ref.euler.phi", "ref.euler.theta", "ref.euler.psi"]
     try:
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0)
+        slave.instantiate(0.0)
+        slave.call("fmi2SetupExperiment", 0.0, slave.fmu.setupExperiment, startTime=0.0)
         for k, value in parameters.items():
-            v = vr[k]
-            if v.type == "Integer":
-                fmu.setInteger([v.valueReference], [int(value)])
-            elif v.type == "String":
-                fmu.setString([v.valueReference], [str(value).encode()])
-            else:
-                fmu.setReal([v.valueReference], [float(value)])
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        names = ["ref.p.x", "ref.p.y", "ref.p.z", "ref.euler.phi", "ref.euler.theta", "ref.euler.psi"]
-        vals = fmu.getReal([vr[n].valueReference for n in names])
-        fmu.terminate()
+            v = vr.get(k)
+            if v is None or v.causality != "parameter":
+                raise ScenarioError(f"reference.{k}: {path.name} has no parameter {k!r}")
+            setter = {"Real": slave.fmu.setReal, "Integer": slave.fmu.setInteger,
+                      "Boolean": slave.fmu.setBoolean, "String": slave.fmu.setString}[v.type]
+            try:
+                val = fmi_value(v.type, value)
+            except ValueError as exc:
+                raise ScenarioError(f"reference.{k}: {exc}") from None
+            slave.call(f"fmi2Set{v.type}", 0.0, setter, [v.valueReference], [val])
+        slave.call("fmi2EnterInitializationMode", 0.0, slave.fmu.enterInitializationMode)
+        slave.call("fmi2ExitInitializationMode", 0.0, slave.fmu.exitInitializationMode)
+        slave.initialized = True
+        vals = slave.call("fmi2GetReal", 0.0, slave.fmu.getReal, [vr[n].valueReference for n in names])
+        # pythonfmu's exitInitializationMode cannot fail: a refused parameter shows as its
+        # error log line (delivered with the next call, the read above) and NaN outputs.
+        errors = [line.split("logStatusError: ", 1)[-1] for line in slave.log if line.startswith("[error]")]
+        if errors or not all(math.isfinite(x) for x in vals):
+            raise ScenarioError(errors[0] if errors else
+                                f"{path.name} gives a non-finite initial pose {list(vals)}")
+        waypoints = None
+        if int(parameters.get("scenario", -1)) == SCENARIO_BY_NAME["waypoints"].id:
+            waypoints = _load_waypoints_as_fmu(str(parameters.get("waypoints.file", "")),
+                                               str(Path(unzip) / "resources"))
+    except ScenarioFMUError as exc:
+        raise ScenarioError(str(exc)) from None
     finally:
-        try:
-            fmu.freeInstance()
-        finally:
-            shutil.rmtree(unzip, ignore_errors=True)
-    return list(vals[:3]), list(vals[3:])
+        slave.release()
+        shutil.rmtree(unzip, ignore_errors=True)
+    return ReferenceStart(list(vals[:3]), list(vals[3:]), waypoints)
 
 
-def measurement_window(name: str, t_end: float) -> tuple[float, float]:
-    """Where tracking errors are measured: the tower hold, 3 s after the step, else t_measure."""
+class ScenarioFMUError(MasterError):
+    """An FMI call of the Reference FMU failed while a scenario was being set up."""
+
+
+def _load_waypoints_as_fmu(filename: str, resources: str):
+    # The Reference FMU's lookup: a relative name in its resources folder first, then the cwd.
+    base = resources
+    if filename and not os.path.isabs(filename) and not os.path.exists(os.path.join(resources, filename)) \
+            and os.path.exists(filename):
+        base = None
+    try:
+        return load_waypoints(filename, base)
+    except WaypointError as exc:
+        raise ScenarioError(str(exc)) from None
+
+
+def reference_initial_pose(path: Path, parameters: dict) -> tuple[list[float], list[float]]:
+    """EE position and Euler angles the Reference FMU outputs at t = 0 for ``parameters``."""
+    start = reference_start(path, parameters)
+    return start.p, start.euler
+
+
+def measurement_window(name: str, t_end: float) -> tuple[float, float] | None:
+    """Where tracking errors are measured: the tower hold, 3 s after the step, else t_measure.
+
+    The scenario's window (:func:`uavarm_core.closed_loop.measurement_window`, which the
+    results table uses too), cut at ``t_end``; None when the run ends before it begins, so a
+    short run reports no error metrics rather than those of an empty window.
+    """
     from uavarm_core.closed_loop import measurement_window as core_window
 
-    return core_window(name, t_end)
+    w0, w1 = core_window(name, t_end)
+    w1 = min(w1, t_end)
+    return (w0, w1) if w1 > w0 else None
 
 
 def parse_overrides(items) -> dict[str, dict]:
@@ -105,20 +176,80 @@ def parse_overrides(items) -> dict[str, dict]:
     return out
 
 
+def _check_overrides(inst: str, path: Path, values: dict) -> None:
+    """Refuse an override that names no parameter of the FMU or a value not of its type."""
+    params = {v.name: v for v in read_model_description(str(path)).modelVariables
+              if v.causality == "parameter"}
+    for k, value in values.items():
+        v = params.get(k)
+        if v is None:
+            near = sorted(n for n in params if n.split(".")[0] == k.split(".")[0])[:8]
+            hint = f"; parameters starting {k.split('.')[0]!r}: {near}" if near else ""
+            raise ScenarioError(f"--set {inst}.{k}: {path.name} has no parameter {k!r}{hint}")
+        try:
+            fmi_value(v.type, value)
+        except ValueError as exc:
+            raise ScenarioError(f"--set {inst}.{k}: {exc}") from None
+
+
+def _positive_time(what: str, value) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        x = math.nan
+    if not (math.isfinite(x) and x > 0.0):
+        raise ScenarioError(f"{what} = {value!r}: must be a positive number of seconds")
+    return x
+
+
 def scenario_run(name: str, dist: Path, *, mode: str = "coordinated", t_end: float | None = None,
                  step: float | None = None, overrides=None, csv: Path | None = None,
                  output_interval: float | None = None, algorithm: str = "gauss-seidel") -> ScenarioRun:
-    """The master configuration of a scenario."""
+    """The master configuration of a scenario.
+
+    Parameters
+    ----------
+    name : str
+        A scenario of :data:`uavarm_core.reference.SCENARIOS`.
+    dist : path
+        Folder of the three FMUs.
+    mode : str
+        ``coordinated``, ``paper`` or ``decoupled``.
+    t_end, step : float, optional, [s]
+        Run time and communication step; default the scenario's. The waypoint scenario runs
+        to its file's last waypoint plus :data:`~uavarm_core.reference.WAYPOINT_HOLD`.
+    overrides : list of str, optional
+        ``FMU.PARAM=VALUE`` items, as for ``uavarm run --set``.
+
+    Returns
+    -------
+    ScenarioRun
+        ``.config`` is the :class:`~cosim.config.MasterConfig` to give
+        :class:`~cosim.master.Master`; ``.window`` the measurement window (None if the run
+        ends before it).
+
+    Raises
+    ------
+    ScenarioError
+        Unknown scenario or mode, missing FMUs, a bad override, a non-positive time, or a
+        reference the Reference FMU refuses (e.g. a bad waypoint file: file, line, reason).
+    """
     try:
         sc = get_scenario(name)
     except (KeyError, ValueError):
         raise ScenarioError(f"unknown scenario {name!r}; choose from {[s.name for s in SCENARIOS]}") from None
     if mode not in MODES:
         raise ScenarioError(f"unknown mode {mode!r}; choose from {list(MODES)}")
+    step = sc.step if step is None else _positive_time("step", step)
+    if t_end is not None:
+        t_end = _positive_time("t_end", t_end)
     paths = fmu_paths(dist)
     sets = parse_overrides(overrides)
+    for inst in FMU_FILES:
+        _check_overrides(inst, paths[inst], sets[inst])
     ref_params = {"scenario": sc.id, **sets["reference"]}
-    p_E, euler_E = reference_initial_pose(paths["reference"], ref_params)
+    start = reference_start(paths["reference"], ref_params)
+    p_E, euler_E = start.p, start.euler
     plant_defaults = _start_values(paths["plant"])
     arm = {k: float(sets["plant"].get(k, plant_defaults[k])) for k in ("arm.d0", "arm.l1", "arm.l2")}
     reach = arm["arm.d0"] + arm["arm.l1"] + arm["arm.l2"]  # hanging arm, q = 0: straight below B
@@ -128,8 +259,10 @@ def scenario_run(name: str, dist: Path, *, mode: str = "coordinated", t_end: flo
     }
     plant_params = {**placement, **sets["plant"]}
     ctrl_params = {"mode": MODES[mode], **sets["controller"]}
-    t_end = sc.t_end if t_end is None else float(t_end)
-    step = sc.step if step is None else float(step)
+    if t_end is None:
+        t_end = sc.t_end if start.waypoints is None else float(start.waypoints.t[-1]) + WAYPOINT_HOLD
+    if step > t_end:
+        raise ScenarioError(f"step = {step:g} s is longer than the run ({t_end:g} s)")
     fmus = [FMUConfig("plant", paths["plant"], plant_params),
             FMUConfig("reference", paths["reference"], ref_params),
             FMUConfig("controller", paths["controller"], ctrl_params)]

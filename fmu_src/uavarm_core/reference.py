@@ -45,6 +45,8 @@ _HOME = (0.0, 0.0, 0.55)
 # The bundled example for scenario 6 (``waypoints.file``).
 EXAMPLE_WAYPOINTS_FILE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "data",
                                       "waypoints_example.csv")
+# The same file as the Reference FMU finds it: relative to its resources folder.
+EXAMPLE_WAYPOINTS_RELATIVE = "uavarm_core/data/waypoints_example.csv"
 
 
 # --------------------------------------------------------------------------------------------
@@ -467,6 +469,10 @@ def pulse(t: float, t0: float, rise: float, hold: float, fall: float) -> float:
 WAYPOINT_COLUMNS = ("t", "x", "y", "z", "phi", "theta", "psi")
 """Columns of a waypoint CSV file (SI units, rad)."""
 
+WAYPOINT_HOLD = 2.0
+"""Time [s] a waypoint run goes on after the file's last waypoint, holding its pose: the run
+lasts as long as the file, plus this settling time."""
+
 
 class WaypointError(ParameterError):
     """A waypoint file that is missing or malformed.
@@ -676,7 +682,9 @@ def validate_reference_params(params: ReferenceParams, base_dir: Optional[str] =
 def _waypoint_file(params: ReferenceParams) -> str:
     if not params.waypoints.file:
         raise ParameterError("reference parameter waypoints.file is empty: scenario 6 "
-                             "(waypoints) needs a CSV file, e.g. " + EXAMPLE_WAYPOINTS_FILE)
+                             f"(waypoints) needs a CSV file ({','.join(WAYPOINT_COLUMNS)}), "
+                             f"e.g. {EXAMPLE_WAYPOINTS_RELATIVE}, the example the Reference "
+                             "FMU carries in its resources")
     return params.waypoints.file
 
 

@@ -32,7 +32,7 @@ from fmpy import extract, read_model_description
 
 from .config import ConfigError
 from .instance import LoggedSlave, MasterError
-from .values import fmi_value
+from .values import fmi_value, with_article
 
 DEFAULT_STEPS = (0.001, 0.002, 0.005)
 DEFAULT_TOL = 1e-9
@@ -357,7 +357,7 @@ def check_steps(fmu_path, steps: Sequence[float] = DEFAULT_STEPS, *, stop_time: 
         if v is None:
             raise StepCheckConfigError(f"{fmu_path.name} has no variable {name!r}")
         if v.causality != "parameter" or v.variability == "constant":
-            raise StepCheckConfigError(f"{name!r} is a {v.causality} ({v.variability}), not a settable "
+            raise StepCheckConfigError(f"{name!r} is {with_article(v.causality)} ({v.variability}), not a settable "
                                        "parameter (inputs come from the CSV or their start values)")
         params.append((v, _convert(v, value)))
 

@@ -116,7 +116,11 @@ def run_scenario(name, *, mode="coordinated", t_end=None, step=None, sets=(), ou
 
         limits = {"f_max": metrics.get("f_max", 10.0),
                   "tau_max": _param(run.config, "plant", "arm.tau_max", 5.0)}
-        plot_run(result.data, folder, title=f"{name}, {mode} mode", limits=limits, window=run.window)
+        marks = None
+        if name == "tower":  # where the tool has to go: marked, with a close-up of the reach
+            marks = {"bulb": [_param(run.config, "reference", f"tower.bulb.{k}", 0.0) for k in "xyz"]}
+        plot_run(result.data, folder, title=f"{name}, {mode} mode", limits=limits, window=run.window,
+                 marks=marks)
         if gif:
             animate_run(result.data, folder / "animation.gif")
     return result, metrics, folder

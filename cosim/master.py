@@ -26,7 +26,7 @@ from fmpy import extract, read_model_description
 
 from .config import GAUSS_SEIDEL, JACOBI, ConfigError, MasterConfig
 from .instance import STATUS_LABELS, LoggedSlave, MasterError
-from .values import fmi_value
+from .values import fmi_value, with_article
 
 __all__ = ["AlgebraicLoopError", "Master", "MasterError", "RunResult", "STATUS_LABELS",
            "connect_by_name", "exchange_plan"]
@@ -285,7 +285,7 @@ class Master:
                                   f"{inst.path.name} has no variable {pname!r}")
             if v.causality not in ("parameter", "input") or v.variability == "constant":
                 raise MasterError(inst.name, "set parameter", t0, None, inst.log,
-                                  f"{pname!r} is a {v.causality} ({v.variability}), not a settable parameter")
+                                  f"{pname!r} is {with_article(v.causality)} ({v.variability}), not a settable parameter")
             setter = {"Real": inst.fmu.setReal, "Integer": inst.fmu.setInteger,
                       "Boolean": inst.fmu.setBoolean, "String": inst.fmu.setString}[v.type]
             try:

@@ -35,8 +35,15 @@ _GEOMETRY_ALIASES = {"arm.d0": "d0", "arm.l1": "l1", "arm.l2": "l2", "rotor.L": 
 ROTOR_ANGLES_DEG = (45.0, 135.0, 225.0, 315.0)   # rotor i at L [cos a_i, sin a_i, 0] in B
 ROTOR_DISC_RATIO = 0.4                           # drawn disc radius / rotor arm length
 
-# Errors are quoted after the start transient (MODEL.md section 7).
+# Without a measurement window, errors are quoted after the start transient.
 T_SETTLE = 5.0
+# The Lyapunov plot's log axis spans at most this many decades below the peak of V, and never
+# goes below V_FLOOR: an exact start on the reference gives V ~ 1e-32, which would squash the
+# range where the run actually lives.
+V_DECADES = 9
+V_FLOOR = 1e-12
+# Close-up of the reach: a cube of this edge [m] around the marked target.
+CLOSE_UP_EDGE = 0.8
 
 # Animation budget: a GIF of at most this many frames stays under ~5 MB at 480 px and renders
 # in well under a minute; longer runs get a lower frame rate, never a truncated run.
@@ -296,25 +303,33 @@ def _finish_time_axes(axes, t: np.ndarray) -> None:
     axes[-1].set_xlabel("time [s]")
 
 
-def _settled(t: np.ndarray) -> np.ndarray:
-    """Samples after the start transient (all samples if the run is shorter)."""
-    mask = t >= t[0] + T_SETTLE
-    return mask if mask.any() else np.ones_like(t, dtype=bool)
+def _window_mask(t: np.ndarray, window) -> np.ndarray:
+    """Samples inside ``window`` (the same closed interval the run summary measures over)."""
+    return (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
 
 
-def _stats(t: np.ndarray, y: np.ndarray, unit: str) -> str:
-    """RMS and max of |y| after the start transient, for a legend label."""
-    m = _settled(t) & np.isfinite(y)
-    if not m.any():
+def _stats(t: np.ndarray, y: np.ndarray, unit: str, window) -> str:
+    """RMS and max of |y| over the measurement window (the whole run without one)."""
+    m = np.isfinite(y) & (_window_mask(t, window) if window is not None else True)
+    if not np.any(m):
         return ""
-    since = f"t >= {t[0] + T_SETTLE:g} s" if (t >= t[0] + T_SETTLE).any() else "whole run"
+    since = f"{window[0]:g}-{window[1]:g} s" if window is not None else "whole run"
     return (f" ({since}: RMS {np.sqrt(np.mean(y[m] ** 2)):.3g} {unit}, "
             f"max {np.max(np.abs(y[m])):.3g} {unit})")
 
 
-def _shade_transient(ax, t: np.ndarray) -> None:
-    if t[-1] > t[0] + T_SETTLE:
-        ax.axvspan(t[0], t[0] + T_SETTLE, color="0.5", alpha=0.08, lw=0)
+def _shade_outside(ax, t: np.ndarray, window) -> None:
+    if window is None:
+        return
+    if window[0] > t[0]:
+        ax.axvspan(t[0], window[0], color="0.5", alpha=0.08, lw=0)
+    if window[1] < t[-1]:
+        ax.axvspan(window[1], t[-1], color="0.5", alpha=0.08, lw=0)
+
+
+def _default_window(t: np.ndarray):
+    """From the end of the start transient to the end, when the caller gives no window."""
+    return (float(t[0] + T_SETTLE), float(t[-1])) if t[-1] > t[0] + T_SETTLE else None
 
 
 def _set_equal_3d(ax, *clouds: np.ndarray, margin: float = 0.08, min_span: float = 0.2) -> None:
@@ -329,32 +344,53 @@ def _set_equal_3d(ax, *clouds: np.ndarray, margin: float = 0.08, min_span: float
     ax.set_box_aspect((1.0, 1.0, 1.0))
 
 
-def _fig_ee_path(c: _Columns, title: str, limits: dict):
+def _fig_ee_path(c: _Columns, title: str, limits: dict, window=None, marks=None):
     if not c.has(*(f"plant.ee.p.{k}" for k in XYZ)):
         return None
     ee = c.stack("plant.ee.p")
     ref = c.stack("reference.ref.p") if c.has(*(f"reference.ref.p.{k}" for k in XYZ)) else None
     body = c.stack("plant.p") if c.has(*(f"plant.p.{k}" for k in XYZ)) else None
+    marks = {k: np.asarray(v, dtype=float).reshape(3) for k, v in (marks or {}).items()}
+    target = next(iter(marks.items()), None)
+    # A close-up only when the target is small against the whole scene (at equal axes the
+    # reach of the tower's bulb is a few pixels).
+    scene = np.concatenate([a for a in (ee, ref, body) if a is not None])
+    extent = float(np.nanmax(np.ptp(scene, axis=0))) if scene.size else 0.0
+    close_up = target is not None and extent > 3.0 * CLOSE_UP_EDGE
 
-    fig = _figure(7.0, 6.5)
-    ax = fig.add_subplot(projection="3d")
-    if body is not None:
-        ax.plot(*body.T, color="0.55", lw=0.9, alpha=0.45, label="UAV body (CoM)")
-    ax.plot(*ee.T, color="tab:blue", lw=1.6, label="EE actual")
-    if ref is not None:   # on top: with mm errors the actual path would hide it
-        ax.plot(*ref.T, color="tab:green", ls="--", lw=1.2, label="EE reference")
-    ax.scatter(*ee[0], color="tab:green", marker="o", s=40, depthshade=False, label="start")
-    ax.scatter(*ee[-1], color="tab:red", marker="s", s=40, depthshade=False, label="end")
-    _set_equal_3d(ax, ee, ref, body)
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_zlabel("z [m]")
-    ax.legend(loc="upper left", fontsize=8)
-    ax.set_title(_heading(title, "end-effector path (equal axes)"))
+    fig = _figure(13.0 if close_up else 7.0, 6.5)
+    panels = [fig.add_subplot(1, 2 if close_up else 1, 1, projection="3d")]
+    if close_up:
+        panels.append(fig.add_subplot(1, 2, 2, projection="3d"))
+    for i, ax in enumerate(panels):
+        clip = {"axlim_clip": i > 0}  # the close-up shows only what lies inside its cube
+        if body is not None:
+            ax.plot(*body.T, color="0.55", lw=0.9, alpha=0.45, label="UAV body (CoM)", **clip)
+        ax.plot(*ee.T, color="tab:blue", lw=1.6, label="EE actual", **clip)
+        if ref is not None:   # on top: with mm errors the actual path would hide it
+            ax.plot(*ref.T, color="tab:green", ls="--", lw=1.2, label="EE reference", **clip)
+        # start and end often coincide (tower flies back): a hollow ring around a filled dot
+        ax.scatter(*ee[0], facecolors="none", edgecolors="tab:green", marker="o", s=110, lw=1.6,
+                   depthshade=False, label="start")
+        ax.scatter(*ee[-1], color="tab:red", marker="o", s=18, depthshade=False, label="end")
+        for (name, point), colour in zip(marks.items(), ("tab:orange", "tab:purple", "tab:brown")):
+            ax.scatter(*point, color=colour, marker="*", s=160, depthshade=False, label=name)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.set_zlabel("z [m]")
+        if i == 0:
+            _set_equal_3d(ax, ee, ref, body)
+            ax.legend(loc="upper left", fontsize=8)
+            ax.set_title(_heading(title, "end-effector path (equal axes)"), fontsize=10)
+        else:
+            _cube(ax, target[1], 0.5 * CLOSE_UP_EDGE)
+            ax.set_box_aspect((1.0, 1.0, 1.0))
+            ax.set_title(f"close-up: {CLOSE_UP_EDGE:g} m around the {target[0]} (equal axes)",
+                         fontsize=10)
     return fig
 
 
-def _fig_ee_errors(c: _Columns, title: str, limits: dict):
+def _fig_ee_errors(c: _Columns, title: str, limits: dict, window=None, marks=None):
     pos = c.has(*(f"plant.ee.p.{k}" for k in XYZ), *(f"reference.ref.p.{k}" for k in XYZ))
     att = c.has(*(f"plant.ee.euler.{k}" for k in EULER),
                 *(f"reference.ref.euler.{k}" for k in EULER))
@@ -374,7 +410,7 @@ def _fig_ee_errors(c: _Columns, title: str, limits: dict):
         ax.set_ylabel("EE position error [mm]")
         ax = axes[row + 1]
         norm = np.linalg.norm(e_mm, axis=1)
-        ax.plot(t, norm, color="k", lw=1.2, label="|e_p|" + _stats(t, norm, "mm"))
+        ax.plot(t, norm, color="k", lw=1.2, label="|e_p|" + _stats(t, norm, "mm", window))
         if c.has("controller.err.pos"):
             ax.plot(t, 1e3 * c.get("controller.err.pos"), color="tab:orange", ls="--", lw=1.0,
                     label="controller err.pos")
@@ -385,22 +421,22 @@ def _fig_ee_errors(c: _Columns, title: str, limits: dict):
         ang = np.degrees(attitude_error(c.stack("plant.ee.euler", EULER),
                                         c.stack("reference.ref.euler", EULER)))
         ax = axes[row]
-        ax.plot(t, ang, color="k", lw=1.2, label="geodesic angle" + _stats(t, ang, "deg"))
+        ax.plot(t, ang, color="k", lw=1.2, label="geodesic angle" + _stats(t, ang, "deg", window))
         if c.has("controller.err.att"):
             ax.plot(t, np.degrees(c.get("controller.err.att")), color="tab:orange", ls="--",
                     lw=1.0, label="controller err.att")
         ax.set_ylabel("EE attitude error [deg]")
         ax.set_ylim(bottom=0.0)
     for ax in axes:
-        _shade_transient(ax, t)
+        _shade_outside(ax, t, window)
     _finish_time_axes(axes, t)
-    shaded = " (grey: start transient)" if t[-1] > t[0] + T_SETTLE else ""
+    shaded = " (grey: outside the measurement window)" if window is not None else ""
     fig.suptitle(_heading(title, "end-effector tracking errors, actual - reference" + shaded))
     fig.tight_layout()
     return fig
 
 
-def _fig_uav_attitude(c: _Columns, title: str, limits: dict):
+def _fig_uav_attitude(c: _Columns, title: str, limits: dict, window=None, marks=None):
     present = [k for k in EULER if c.has(f"plant.euler.{k}")]
     if not present:
         return None
@@ -424,7 +460,7 @@ def _fig_uav_attitude(c: _Columns, title: str, limits: dict):
     return fig
 
 
-def _fig_joints(c: _Columns, title: str, limits: dict):
+def _fig_joints(c: _Columns, title: str, limits: dict, window=None, marks=None):
     angles = [n for n in ("q1", "q2") if c.has(f"plant.{n}")]
     rates = [n for n in ("dq1", "dq2") if c.has(f"plant.{n}")]
     if not (angles or rates):
@@ -444,7 +480,7 @@ def _fig_joints(c: _Columns, title: str, limits: dict):
     return fig
 
 
-def _fig_inputs(c: _Columns, title: str, limits: dict):
+def _fig_inputs(c: _Columns, title: str, limits: dict, window=None, marks=None):
     rotors = [f"plant.rotor.f{i}" for i in range(1, 5)]
     panels = []
     if c.has("controller.u.f"):
@@ -498,7 +534,7 @@ def _fig_inputs(c: _Columns, title: str, limits: dict):
     return fig
 
 
-def _fig_lyapunov(c: _Columns, title: str, limits: dict):
+def _fig_lyapunov(c: _Columns, title: str, limits: dict, window=None, marks=None):
     if not c.has("controller.lyapunov.V"):
         return None
     t = c.t
@@ -506,15 +542,26 @@ def _fig_lyapunov(c: _Columns, title: str, limits: dict):
     positive = np.isfinite(V) & (V > 0.0)
     fig = _figure(9.0, 3.6)
     ax = fig.add_subplot()
-    if positive.any():
+    peak = float(np.max(V[positive])) if positive.any() else 0.0
+    if peak > V_FLOOR:
         # A log axis cannot show V <= 0 (the paper's V is a sum of squares, so those are
         # exact zeros or a diagnostic's sign error): leave gaps and say how many.
+        floor = max(peak * 10.0 ** -V_DECADES, V_FLOOR)
         ax.semilogy(t, np.where(positive, V, np.nan), color="k", lw=1.1, label="V = V1 + V2 + V3")
+        ax.set_ylim(floor, peak * 3.0)
+        notes = []
         dropped = int(np.count_nonzero(~positive))
         if dropped:
-            ax.text(0.01, 0.04, f"{dropped} sample(s) with V <= 0 or non-finite not shown",
-                    transform=ax.transAxes, fontsize=8, color="tab:red")
+            notes.append(f"{dropped} sample(s) with V <= 0 or non-finite not shown")
+        below = int(np.count_nonzero(positive & (V < floor)))
+        if below:
+            notes.append(f"{below} sample(s) below the axis floor {floor:.0e}")
+        if notes:
+            ax.text(0.01, 0.04, "; ".join(notes), transform=ax.transAxes, fontsize=8, color="tab:red")
         ax.set_ylabel("V (eq. 43, mixed units), log scale")
+    elif positive.any():
+        ax.plot(t, V, color="k", lw=1.1, label="V = V1 + V2 + V3")
+        ax.set_ylabel(f"V (eq. 43, mixed units): below {V_FLOOR:g} throughout")
     else:
         ax.plot(t, V, color="k", lw=1.1, label="V = V1 + V2 + V3")
         ax.set_ylabel("V (eq. 43, mixed units): no positive values")
@@ -529,7 +576,8 @@ _FIGURES = dict(zip(FILES, (_fig_ee_path, _fig_ee_errors, _fig_uav_attitude, _fi
                             _fig_inputs, _fig_lyapunov)))
 
 
-def plot_run(result, out_dir, *, title: str = "", limits: dict | None = None) -> list[Path]:
+def plot_run(result, out_dir, *, title: str = "", limits: dict | None = None, window="default",
+             marks: dict | None = None) -> list[Path]:
     """Write the standard figures of one run as PNG files.
 
     Parameters
@@ -543,6 +591,14 @@ def plot_run(result, out_dir, *, title: str = "", limits: dict | None = None) ->
     limits : dict, optional
         ``f_max`` [N] (one rotor) and ``tau_max`` [N.m] (joints), also accepted under the plant
         names ``rotor.f_max`` and ``arm.tau_max``; defaults of MODEL.md section 4.
+    window : (float, float), None or "default", [s]
+        The measurement window the error statistics cover and outside which the error plot
+        is shaded: give the run's (``ScenarioRun.window``, as ``uavarm run`` does) so that
+        plot and summary quote the same numbers. None: the whole run; "default": from
+        :data:`T_SETTLE` after the start.
+    marks : dict, optional
+        ``{label: [x, y, z]}`` points [m] in W marked on the EE path (e.g. the tower's
+        ``"bulb"``); when the path is large, the first one also gets a close-up panel.
 
     Returns
     -------
@@ -552,11 +608,15 @@ def plot_run(result, out_dir, *, title: str = "", limits: dict | None = None) ->
     """
     c = _Columns(result)
     lim = _merge_options(limits, DEFAULT_LIMITS, _LIMIT_ALIASES, "limits")
+    if isinstance(window, str):
+        if window != "default":
+            raise PlotOptionError(f"window = {window!r}: give (t_from, t_to), None or 'default'")
+        window = _default_window(c.t)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = []
     for name, make in _FIGURES.items():
-        fig = make(c, title, lim)
+        fig = make(c, title, lim, window=window, marks=marks)
         if fig is None:
             continue
         path = out / name
@@ -770,8 +830,10 @@ def animate_run(result, path, *, fps: float = 25, duration: float | None = None,
                Line2D([], [], color=col["nose"], lw=2.0, label="body x (front)"),
                Line2D([], [], color=col["arm"], lw=3.0, label="arm")]
     if have_ref:
-        proxies.insert(0, Line2D([], [], color=col["ref"], ls="--", marker="*", ms=7,
-                                 label="EE reference"))
+        proxies[0:0] = [Line2D([], [], color=col["ref"], ls=":", lw=0.8, alpha=0.6,
+                               label="reference path (whole run)"),
+                        Line2D([], [], color=col["ref"], ls="--", marker="*", ms=7,
+                               label="EE reference so far")]
     legend = fig.legend(handles=proxies, loc="upper right", fontsize=7, framealpha=0.85,
                         bbox_to_anchor=(0.995, 0.995))
     head = f"{title}\n" if title else ""

@@ -32,3 +32,8 @@ def fmi_value(var_type: str, value):
         return str(value)
     except (TypeError, ValueError, OverflowError):
         raise ValueError(f"{value!r} is not a valid {var_type}") from None
+
+
+def with_article(word: str) -> str:
+    """``"an output"``, ``"a parameter"``: for messages that name a causality or a type."""
+    return f"{'an' if word[:1].lower() in 'aeiou' else 'a'} {word}"

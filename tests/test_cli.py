@@ -43,7 +43,8 @@ def test_run_writes_results_plots_and_a_summary(cli_dist, tmp_path):
     assert code == 0, out
     assert "scenario step, coordinated mode: finished" in out
     assert "real-time factor" in out and "peak rotor thrust" in out
-    folder = tmp_path / "step_coordinated"
+    folder = tmp_path / "step_coordinated__plant.payload.m=0.05"  # an override: its own folder
+    assert sorted(p.name for p in tmp_path.iterdir()) == [folder.name]
     data = np.genfromtxt(folder / "results.csv", delimiter=",", names=True, deletechars="")
     assert data["time"][-1] == pytest.approx(1.5)
     assert sorted(p.name for p in folder.glob("*.png")) == sorted(
@@ -67,3 +68,118 @@ def test_check_steps_on_the_plant(cli_dist):
     code, out = uavarm("check-steps", cli_dist / "UAVARMPlant.fmu", "--steps", "0.001,0.002,0.005",
                        "--t-end", "0.05")
     assert code == 0, out
+
+
+# ------------------------------------------------------------------ what a new user hit (issue 10)
+
+EXAMPLE = ROOT / "fmu_src" / "uavarm_core" / "data" / "waypoints_example.csv"
+
+
+def _last_line(out):
+    return out.strip().splitlines()[-1]
+
+
+def test_waypoint_run_works_and_lasts_as_long_as_the_file(cli_dist, tmp_path):
+    wp = tmp_path / "short.csv"
+    wp.write_text("t,x,y,z,phi,theta,psi\n0,0,0,0.55,0,0,0\n0.5,0.05,0,0.6,0,0,0.1\n")
+    code, out = uavarm("--dist", cli_dist, "run", "waypoints", "--set", f"reference.waypoints.file={wp}",
+                       "--no-plots", "--out", tmp_path / "res")
+    assert code == 0, out
+    assert "scenario waypoints, coordinated mode: finished" in out
+    (folder,) = (tmp_path / "res").iterdir()
+    data = np.genfromtxt(folder / "results.csv", delimiter=",", names=True, deletechars="")
+    from uavarm_core.reference import WAYPOINT_HOLD
+
+    assert data["time"][-1] == pytest.approx(0.5 + WAYPOINT_HOLD)  # the file's last time + hold
+    k = np.searchsorted(data["time"], 0.5)
+    assert data["reference.ref.p.z"][k] == pytest.approx(0.6, abs=1e-12)  # the file drives the run
+    assert data["reference.ref.euler.psi"][-1] == pytest.approx(0.1, abs=1e-12)
+
+
+@pytest.mark.parametrize("text, where, reason", [
+    ("", "line 1", "no header line"),
+    ("t,x,y,z,phi,theta,psi\n0,0,0,0.55,0,0,0\n1,0,zz,1,0,0,0\n", "line 3", "'zz' is not a number"),
+    ("t,x,y,z,phi,theta,psi\n0,0,0,0.55,0,0,0\n", "line 2", "at least 2 waypoints"),
+])
+def test_bad_waypoint_file_is_one_clear_line(cli_dist, tmp_path, text, where, reason):
+    wp = tmp_path / "bad.csv"
+    wp.write_text(text)
+    code, out = uavarm("--dist", cli_dist, "run", "waypoints", "--set", f"reference.waypoints.file={wp}",
+                       "--no-plots", "--out", tmp_path / "res")
+    assert code == 2, out
+    assert len(out.strip().splitlines()) == 1 and "Traceback" not in out
+    assert f"{wp}, {where}" in out and reason in out
+    assert not (tmp_path / "res").exists() or not any((tmp_path / "res").iterdir())
+
+
+def test_waypoints_without_a_file_says_so(cli_dist, tmp_path):
+    code, out = uavarm("--dist", cli_dist, "run", "waypoints", "--no-plots", "--out", tmp_path)
+    assert code == 2, out
+    assert "waypoints.file is empty" in out and "nan" not in out
+    assert "uavarm_core/data/waypoints_example.csv" in out
+
+
+@pytest.mark.parametrize("args, says", [
+    (["run", "circle", "--step", "0"], "step = 0"),
+    (["run", "circle", "--step", "nan"], "step = nan"),
+    (["run", "circle", "--t-end", "-1"], "t_end = -1"),
+    (["run", "circle", "--set", "reference.nonsense=1"], "no parameter 'nonsense'"),
+    (["run", "circle", "--set", "plant.p.x=1"], "no parameter 'p.x'"),
+    (["run", "circle", "--set", "controller.mode=1.5"], "1.5 is not a valid Integer"),
+    (["run", "circle", "--set", "payload.m"], "expected FMU.PARAM=VALUE"),
+    (["run", "nosuch"], "unknown scenario 'nosuch'"),
+    (["run", "circle", "--mode", "fast"], "invalid choice: 'fast'"),
+    (["frobnicate"], "invalid choice: 'frobnicate'"),
+    (["check-steps", "README.md"], "README.md is not an FMU"),
+    (["check-steps", "nowhere.fmu"], "no FMU file nowhere.fmu"),
+    (["check-steps", "x.fmu", "--steps", "a,b"], "expected comma-separated step sizes"),
+])
+def test_usage_errors_are_one_line_with_exit_status_2(cli_dist, tmp_path, args, says):
+    out_dir = ["--out", tmp_path] if args[0] == "run" else []
+    code, out = uavarm("--dist", cli_dist, *args, *out_dir)
+    assert code == 2, out
+    assert len(out.strip().splitlines()) == 1, out
+    assert "Traceback" not in out and says in out
+    assert not any(tmp_path.iterdir())  # a refused run leaves no folder
+
+
+def test_debug_shows_the_traceback(cli_dist, tmp_path):
+    code, out = uavarm("--dist", cli_dist, "run", "circle", "--step", "0", "--debug", "--out", tmp_path)
+    assert code == 2
+    assert "Traceback" in out and "ScenarioError" in out and "step = 0" in _last_line(out)
+
+
+def test_a_failed_run_prints_no_nan_and_exits_1(cli_dist, tmp_path):
+    code, out = uavarm("--dist", cli_dist, "run", "hover", "--t-end", "0.1", "--no-plots",
+                       "--set", "plant.body.m=-1", "--out", tmp_path)
+    assert code == 1
+    assert "nan" not in out.lower() and "FAILED" in out
+    assert "EE errors not measured" in out
+
+
+def test_a_short_run_says_it_ends_before_the_window(cli_dist, tmp_path):
+    code, out = uavarm("--dist", cli_dist, "run", "hover", "--t-end", "0.2", "--no-plots", "--out", tmp_path)
+    assert code == 0, out
+    assert "before hover's measurement window (5 s on)" in out
+    assert "over 5-" not in out and "nan" not in out.lower()
+    assert "peak rotor thrust over the whole run" in out
+
+
+def test_no_progress_bar_when_stderr_is_not_a_terminal(cli_dist, tmp_path):
+    # ~2.5 s of run: the bar would appear after 1 s on a terminal
+    proc = subprocess.run([sys.executable, "-m", "cosim", "--dist", str(cli_dist), "run", "hover",
+                           "--t-end", "2.5", "--no-plots", "--out", str(tmp_path)],
+                          capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert proc.stderr == ""
+
+
+def test_results_folder_names():
+    from cosim.cli import results_folder_name
+
+    assert results_folder_name("circle", "coordinated") == "circle_coordinated"
+    assert results_folder_name("circle", "coordinated", ["plant.payload.m=0.1"]) == \
+        "circle_coordinated__plant.payload.m=0.1"
+    a = results_folder_name("waypoints", "coordinated", ["reference.waypoints.file=/a/b.csv"])
+    b = results_folder_name("waypoints", "coordinated", ["reference.waypoints.file=/a/c.csv"])
+    assert a != b and "/" not in a and a.startswith("waypoints_coordinated__")

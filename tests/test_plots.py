@@ -306,3 +306,73 @@ def test_quat_to_rot_matches_scipy():
     xyzw = rot.as_quat()
     wxyz = np.column_stack([xyzw[:, 3], xyzw[:, :3]]) * 1.7   # not unit: normalised inside
     assert_allclose(plots.quat_to_rot(wxyz), rot.as_matrix(), atol=1e-14)
+
+
+# ------------------------------------------------------------------ issue 10: window, floor, marks
+
+def _labels(fig):
+    return [t.get_text() for ax in fig.axes for leg in [ax.get_legend()] if leg for t in leg.get_texts()]
+
+
+def test_error_statistics_cover_the_given_window_as_the_summary_does(result):
+    from cosim.metrics import ee_metrics
+
+    window = (6.0, 8.5)
+    fig = plots._fig_ee_errors(plots._Columns(result), "", plots.DEFAULT_LIMITS, window=window)
+    (label,) = [s for s in _labels(fig) if s.startswith("|e_p|")]
+    expected = ee_metrics(result, window)
+    assert label.startswith("|e_p| (6-8.5 s: ")
+    assert f"max {1e3 * expected['pos_max']:.3g} mm" in label
+    assert f"RMS {1e3 * expected['pos_rmse']:.3g} mm" in label
+    # the whole run gives other numbers: the test can tell the windows apart
+    assert f"max {1e3 * ee_metrics(result, (0.0, 10.0))['pos_max']:.3g} mm" not in label
+
+
+def test_error_statistics_without_a_window_cover_the_whole_run(result):
+    fig = plots._fig_ee_errors(plots._Columns(result), "", plots.DEFAULT_LIMITS, window=None)
+    assert any(s.startswith("|e_p| (whole run: ") for s in _labels(fig))
+
+
+def test_lyapunov_axis_has_a_floor_below_the_peak():
+    cols = synthetic_result(T=3.0, as_dict=True)
+    t = cols["time"]
+    V = np.where(t < 1.0, 1e-32, 0.5 * np.exp(-(t - 1.0)))  # an exact start, then a transient
+    cols["controller.lyapunov.V"] = V
+    fig = plots._fig_lyapunov(plots._Columns(cols), "", plots.DEFAULT_LIMITS)
+    lo, hi = fig.axes[0].get_ylim()
+    assert lo == pytest.approx(0.5 * 10.0 ** -plots.V_DECADES)
+    assert hi >= 0.5
+    assert any("below the axis floor" in t.get_text() for t in fig.axes[0].texts)
+
+
+def test_marked_target_and_close_up_of_the_reach():
+    cols = synthetic_result(T=3.0, as_dict=True)
+    n = cols["time"].size
+    path = np.linspace([0.0, 0.0, 0.55], [3.0, 0.0, 8.0], n)  # a long flight to a target
+    for i, k in enumerate("xyz"):
+        cols[f"plant.ee.p.{k}"] = path[:, i] + 1e-3
+        cols[f"reference.ref.p.{k}"] = path[:, i]
+        cols[f"plant.p.{k}"] = path[:, i] + (0.45 if k == "z" else 0.0)
+    fig = plots._fig_ee_path(plots._Columns(cols), "", plots.DEFAULT_LIMITS, marks={"bulb": [3.0, 0.0, 8.0]})
+    whole, close = fig.axes
+    assert {"start", "end", "bulb"} <= set(_labels(fig))
+    assert np.mean(close.get_xlim()) == pytest.approx(3.0) and np.mean(close.get_zlim()) == pytest.approx(8.0)
+    assert np.ptp(close.get_xlim()) == pytest.approx(plots.CLOSE_UP_EDGE)
+    assert np.ptp(whole.get_zlim()) > 7.0
+    # a small scene needs no close-up
+    small = plots._fig_ee_path(plots._Columns(synthetic_result(T=3.0)), "", plots.DEFAULT_LIMITS,
+                               marks={"target": [0.3, 0.0, 1.0]})
+    assert len(small.axes) == 1 and "target" in _labels(small)
+
+
+def test_gif_legend_names_the_reference_path(tmp_path, monkeypatch):
+    seen = []
+    original = plots.Figure.legend
+
+    def spy(self, *args, **kwargs):
+        seen.extend(h.get_label() for h in kwargs.get("handles", ()))
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(plots.Figure, "legend", spy)
+    plots.animate_run(synthetic_result(T=1.0, dt=0.05), tmp_path / "a.gif", fps=4)
+    assert "reference path (whole run)" in seen and "EE actual" in seen

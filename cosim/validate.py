@@ -1,9 +1,11 @@
 """``uavarm validate``: every check we have, on every FMU (and the SSP) in a dist folder.
 
 For each FMU: FMPy's ``validate_fmu``; the modelDescription against the FMI 2.0 schema that
-FMPy ships (when lxml is installed); a unit on every non-dimensionless Real and a description
-on every variable; a short ``simulate_fmu`` on its own; ``fmutool -check`` when the
-fmu-manipulation-toolbox is installed. For the SSP: FMPy's ``simulate_ssp`` for a few steps.
+FMPy ships (needs lxml); a unit on every Real (``"1"`` for a dimensionless one), each defined
+in the UnitDefinitions, and a description on every variable; a short ``simulate_fmu`` on its
+own; ``fmutool -check`` (needs the fmu-manipulation-toolbox). A check that cannot run is
+reported as skipped, with what to install. For the SSP: FMPy's ``simulate_ssp`` for a few
+steps.
 """
 from __future__ import annotations
 
@@ -19,16 +21,20 @@ SMOKE_TIME = 0.05
 SMOKE_STEP = 1e-3
 
 
+class Skipped(Exception):
+    """A check that could not run; the message says why and what to install."""
+
+
 def _schema_problems(fmu: Path) -> list[str]:
     try:
         from lxml import etree
     except ImportError:
-        return []
+        raise Skipped("FMI 2.0 schema check skipped: lxml is not installed (pip install lxml)") from None
     import fmpy
 
     xsd = Path(fmpy.__file__).parent / "schema" / "fmi2" / "fmi2ModelDescription.xsd"
     if not xsd.is_file():
-        return []
+        raise Skipped(f"FMI 2.0 schema check skipped: FMPy has no {xsd.name}")
     schema = etree.XMLSchema(etree.parse(str(xsd)))
     with zipfile.ZipFile(fmu) as z:
         doc = etree.fromstring(z.read("modelDescription.xml"))
@@ -41,11 +47,46 @@ def _metadata_problems(fmu: Path) -> list[str]:
     from fmpy import read_model_description
 
     md = read_model_description(str(fmu))
+    defined = {u.name for u in md.unitDefinitions or ()}
+    expected = _expected_units(md)
     out = []
+    if not defined:
+        out.append("no UnitDefinitions")
     for v in md.modelVariables:
         if not v.description:
             out.append(f"{v.name}: no description")
+        if v.type != "Real":
+            continue
+        unit = v.unit or (v.declaredType.unit if v.declaredType is not None else None)
+        want = expected.get(v.name)
+        if want is not None and want.strip() not in _DIMENSIONLESS and unit != want:
+            out.append(f"{v.name}: unit {unit!r}, the model says {want!r}")
+        elif unit and unit not in defined:
+            out.append(f"{v.name}: unit {unit!r} is not in the UnitDefinitions")
+    if md.modelName in _specs() and not expected:
+        out.append("no variable of the model found")
     return out
+
+
+# Written without a unit attribute (FMI 2.0 reads no unit as dimensionless).
+_DIMENSIONLESS = ("", "1")
+
+
+def _specs() -> dict:
+    """The kit's own FMUs: model name -> the variable specification they are built from."""
+    from uavarm_core import fmi_support
+
+    return {spec.model_name: spec for spec in (fmi_support.plant_spec(), fmi_support.controller_spec(),
+                                               fmi_support.reference_spec())}
+
+
+def _expected_units(md) -> dict:
+    """``{name: unit}`` of the Reals the kit's specification gives this FMU (empty for others)."""
+    spec = _specs().get(md.modelName)
+    if spec is None:
+        return {}
+    names = {v.name for v in md.modelVariables}
+    return {v.name: v.unit for v in spec.variables if v.kind == "Real" and v.name in names}
 
 
 def _smoke(fmu: Path) -> list[str]:
@@ -65,7 +106,8 @@ def _fmutool(fmu: Path) -> list[str]:
 
     exe = shutil.which("fmutool") or shutil.which("fmutool", path=str(Path(sys.executable).parent))
     if exe is None:
-        return []
+        raise Skipped("fmutool -check skipped: fmutool is not installed "
+                      "(pip install fmu-manipulation-toolbox)")
     proc = subprocess.run([exe, "-input", str(fmu), "-check"], capture_output=True, text=True, timeout=120)
     if proc.returncode != 0:
         return [f"fmutool -check: {line}" for line in (proc.stdout + proc.stderr).splitlines()
@@ -85,10 +127,18 @@ def validate_dist(dist: Path, report=print) -> list[str]:
             report(problems[-1])
             continue
         found = [f"validate_fmu: {p}" for p in validate_fmu(str(fmu))]
-        found += _schema_problems(fmu) + _metadata_problems(fmu) + _smoke(fmu) + _fmutool(fmu)
-        report(f"{fmu.name}: " + ("ok" if not found else f"{len(found)} problem(s)"))
+        skipped = []
+        for check in (_schema_problems, _metadata_problems, _smoke, _fmutool):
+            try:
+                found += check(fmu)
+            except Skipped as exc:
+                skipped.append(str(exc))
+        report(f"{fmu.name}: " + ("ok" if not found else f"{len(found)} problem(s)")
+               + (f" ({len(skipped)} check(s) skipped)" if skipped else ""))
         for p in found:
             report(f"  {p}")
+        for note in skipped:
+            report(f"  {note}")
         problems += [f"{fmu.name}: {p}" for p in found]
     ssp = dist / "UAVARM.ssp"
     if ssp.is_file():

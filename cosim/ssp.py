@@ -1,10 +1,16 @@
 """The kit as an SSP 1.0 archive, so that a whole scenario runs in any SSP tool.
 
 ``write_ssp`` packs the three FMUs with a ``SystemStructure.ssd`` (components, typed connectors
-with units, the name-to-name connections, the default experiment) and one parameter set
-``resources/UAVARM.ssv`` bound at the system level: every parameter of every FMU at its
-modelDescription start value, overridden by what :func:`cosim.scenarios.scenario_run` sets for
-the scenario (reference ``scenario``, controller ``mode``, the plant's placement ``init.*``).
+with units, the name-to-name connections, the default experiment, OMSimulator's system
+annotation) and one parameter set ``resources/UAVARM.ssv`` bound at the system level: every
+Real, Integer and Boolean parameter of every FMU at its modelDescription start value,
+overridden by what :func:`cosim.scenarios.scenario_run` sets for the scenario (reference
+``scenario``, controller ``mode``, the plant's placement ``init.*``). A String parameter the
+scenario changes (the waypoint file) cannot go into the parameter set, which no SSP tool here
+applies to Strings: it becomes the start value of the embedded FMU, with the file packed in.
+
+OMSimulator 2.1.3 runs the archive as it is (``OMSimulator --stopTime=5 --resultFile=r.csv
+UAVARM.ssp``). It exits 0 also when a run fails: read its log and its result file.
 
 FMPy's SSP master (``fmpy.ssp.simulation.simulate_ssp``, FMPy 0.3.x) reads the SSD's
 ParameterBindings but never applies them: it sets only the ``parameter_set`` it is given. So
@@ -15,12 +21,15 @@ on all-zero inputs, and the row labelled ``t`` holds the values after the step f
 from __future__ import annotations
 
 import importlib.util
+import io
 import math
 import os
+import re
 import tempfile
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
+from xml.sax.saxutils import escape as xml_escape
 
 from fmpy import read_model_description
 
@@ -31,10 +40,16 @@ NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
     "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
     "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "oms": "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd",
 }
 # Our annotation of the default experiment: SSP 1.0 has no place for the communication step.
 ANNOTATION_TYPE = "org.uavarm.experiment"
 ANNOTATION_NS = "urn:uavarm:ssp:experiment:1"
+# OMSimulator (2.1.3) takes the system's type, a fixed-step co-simulation master, from its own
+# vendor annotation on ssd:System; without it the import aborts ("[NewSystem] internal error").
+OMS_ANNOTATION_TYPE = "org.openmodelica"
+OMS_MASTER = "oms-ma"
+OMS_TOLERANCE = 1e-6
 
 SSP_FILE = "UAVARM.ssp"
 SSD_ENTRY = "SystemStructure.ssd"
@@ -133,9 +148,10 @@ def write_ssp(dist_dir="dist", out_path=None, scenario: str = DEFAULT_SCENARIO, 
     Raises
     ------
     cosim.scenarios.ScenarioError
-        Missing FMUs, unknown scenario or mode, malformed override.
+        Missing FMUs, unknown scenario or mode, an override that names no parameter or is
+        malformed, a reference the Reference FMU refuses (a bad waypoint file).
     SSPError
-        An override names no parameter, a connector would stay unconnected, or the written XML
+        A connector would stay unconnected, or the written XML
         does not validate against FMPy's SSP 1.0 schema (checked when lxml is installed).
     """
     dist_dir = Path(dist_dir)
@@ -166,14 +182,55 @@ def write_ssp(dist_dir="dist", out_path=None, scenario: str = DEFAULT_SCENARIO, 
             _add(zf, SSD_ENTRY, ssd_bytes, zipfile.ZIP_DEFLATED)
             _add(zf, SSV_RESOURCE, ssv_bytes, zipfile.ZIP_DEFLATED)
             for name in FMU_FILES:
+                data = _with_string_starts(paths[name].read_bytes(), _changed_strings(mds[name], parameters[name]))
                 # FMUs are zip archives already: store them.
-                _add(zf, f"resources/{FMU_FILES[name]}", paths[name].read_bytes(), zipfile.ZIP_STORED)
+                _add(zf, f"resources/{FMU_FILES[name]}", data, zipfile.ZIP_STORED)
         os.replace(tmp, out_path)
         os.chmod(out_path, 0o644)  # mkstemp makes it 0600
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
     return out_path
+
+
+def _changed_strings(md, values: dict) -> dict:
+    """``{name: value}`` of the String parameters the scenario sets away from their start."""
+    return {v.name: values[v.name] for v in md.modelVariables
+            if v.causality == "parameter" and v.type == "String" and values[v.name] != (v.start or "")}
+
+
+def _with_string_starts(fmu: bytes, strings: dict) -> bytes:
+    """The FMU archive with these String parameters as its start values.
+
+    No SSP tool can set a String from the parameter set (OMSimulator 2.1.3 reads none from an
+    SSV, FMPy's master sets none), so a scenario's String, the waypoint file, goes into the
+    embedded FMU's modelDescription. A value that names an existing file is packed into the
+    FMU's resources as ``uavarm_ssp/<name>`` and the start value names it there (the FMU looks
+    up a relative file in its resources folder), so the archive runs anywhere.
+    """
+    if not strings:
+        return fmu
+    src = zipfile.ZipFile(io.BytesIO(fmu))
+    xml = src.read("modelDescription.xml").decode("utf-8")
+    extra = {}
+    for name, value in strings.items():
+        text = str(value)
+        if text and os.path.isfile(text):
+            arc = f"uavarm_ssp/{Path(text).name}"
+            extra[f"resources/{arc}"] = Path(text).read_bytes()
+            text = arc
+        pattern = re.compile(r'(<ScalarVariable name="' + re.escape(name) + r'"[^>]*>\s*<String)( start="[^"]*")?')
+        xml, n = pattern.subn(lambda m: m.group(1) + f' start="{xml_escape(text, {chr(34): "&quot;"})}"', xml)
+        if n != 1:
+            raise SSPError(f"{name}: no String variable of that name in the FMU's modelDescription")
+    out = io.BytesIO()
+    with zipfile.ZipFile(out, "w") as dst:
+        for info in src.infolist():
+            data = xml.encode("utf-8") if info.filename == "modelDescription.xml" else src.read(info)
+            dst.writestr(info, data)
+        for arc, data in extra.items():
+            _add(dst, arc, data, zipfile.ZIP_DEFLATED)
+    return out.getvalue()
 
 
 def _add(zf, name, data, compression):
@@ -277,6 +334,11 @@ def _ssd_tree(mds, cfg, scenario, mode, units):
     missing = sorted(inputs - connected)
     if missing:
         raise SSPError("inputs without a connection: " + ", ".join(f"{e}.{c}" for e, c in missing))
+    oms = ET.SubElement(ET.SubElement(ET.SubElement(system, _q("ssd", "Annotations")), _q("ssc", "Annotation"),
+                                      type=OMS_ANNOTATION_TYPE), _q("oms", "Annotations"))
+    ET.SubElement(ET.SubElement(oms, _q("oms", "SimulationInformation")), _q("oms", "FixedStepMaster"),
+                  description=OMS_MASTER, stepSize=_xs_double(cfg.step),
+                  absoluteTolerance=_xs_double(OMS_TOLERANCE), relativeTolerance=_xs_double(OMS_TOLERANCE))
 
     _units_element(root, _q("ssd", "Units"), units, used_units)
     exp = ET.SubElement(root, _q("ssd", "DefaultExperiment"),
@@ -295,7 +357,10 @@ def _ssv_tree(mds, parameters, units, set_name):
     used_units = set()
     for name, md in mds.items():
         for v in md.modelVariables:
-            if v.causality != "parameter":
+            # Strings stay out: OMSimulator 2.1.3 reads only Real, Integer and Boolean from an
+            # SSV (and logs an error for any other), and FMPy's SSP master cannot set one. A
+            # scenario's String lives in the embedded FMU instead (_with_string_starts).
+            if v.causality != "parameter" or v.type == "String":
                 continue
             value = parameters[name][v.name]
             p = ET.SubElement(params_el, _q("ssv", "Parameter"), name=f"{name}.{v.name}")
@@ -310,8 +375,6 @@ def _ssv_tree(mds, parameters, units, set_name):
                 ET.SubElement(p, _q("ssv", "Integer"), value=str(int(value)))
             elif v.type == "Boolean":
                 ET.SubElement(p, _q("ssv", "Boolean"), value="true" if value else "false")
-            elif v.type == "String":
-                ET.SubElement(p, _q("ssv", "String"), value=str(value))
             else:
                 raise SSPError(f"{name}.{v.name}: parameters of type {v.type} are not supported")
     if used_units:
@@ -421,9 +484,9 @@ def fmpy_parameter_set(ssp_path, overrides: dict | None = None):
     """The archive's parameter set as FMPy's ``ParameterSet``, ready for ``simulate_ssp``.
 
     ``simulate_ssp`` ignores the SSD's ParameterBindings and sets only the ``parameter_set``
-    argument, through a setter that cannot set Strings and turns every Boolean literal into
-    True. So: String parameters are left out (the FMU keeps its start value, which is what the
-    archive holds unless a scenario changed it: then this raises), Booleans become 1.0/0.0.
+    argument, through a setter that turns every Boolean literal into True: Booleans become
+    1.0/0.0. The set holds no String (see :func:`write_ssp`: a scenario's String is the
+    embedded FMU's start value).
 
     Parameters
     ----------
@@ -433,8 +496,7 @@ def fmpy_parameter_set(ssp_path, overrides: dict | None = None):
     Raises
     ------
     SSPError
-        An override names no parameter of the archive, or a String parameter differs from the
-        FMU's start value (FMPy's master could not set it).
+        An override names no parameter of the archive.
     """
     from fmpy.ssp.ssd import read_ssv  # needs lxml
 
@@ -444,33 +506,10 @@ def fmpy_parameter_set(ssp_path, overrides: dict | None = None):
         if key not in by_name:
             raise SSPError(f"override {key!r}: the archive has no parameter of that name")
         by_name[key].value = value
-    starts = _start_values_in_archive(ssp_path)
-    kept = []
     for p in pset.parameters:
-        if p.type == "String":
-            if str(p.value) != starts.get(p.name, str(p.value)):
-                raise SSPError(f"{p.name} = {p.value!r}: FMPy's SSP master cannot set String parameters")
-            continue
         if p.type == "Boolean":
             p.value = 1.0 if str(p.value).strip().lower() in ("true", "1", "1.0") else 0.0
-        kept.append(p)
-    pset.parameters = kept
     return pset
-
-
-def _start_values_in_archive(ssp_path) -> dict:
-    """String start values of the archive's FMUs, ``{"<instance>.<name>": str}``."""
-    out = {}
-    with zipfile.ZipFile(ssp_path) as zf:
-        root = ET.fromstring(zf.read(SSD_ENTRY))
-        with tempfile.TemporaryDirectory(prefix="uavarm_ssp_") as tmp:
-            for c in root.iter(_q("ssd", "Component")):
-                target = zf.extract(c.get("source"), tmp)
-                md = read_model_description(target)
-                for v in md.modelVariables:
-                    if v.causality == "parameter" and v.type == "String":
-                        out[f"{c.get('name')}.{v.name}"] = v.start or ""
-    return out
 
 
 def run_ssp(ssp_path, *, stop_time=None, step_size=None, overrides: dict | None = None):

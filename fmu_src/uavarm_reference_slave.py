@@ -25,6 +25,23 @@ fmi = core.fmi_support
 _NAN = float("nan")
 
 
+def _string_start(resources, name):
+    """The start value of String variable ``name`` in this FMU's modelDescription, or None."""
+    if not resources:
+        return None
+    try:
+        import xml.etree.ElementTree as ET
+
+        root = ET.parse(os.path.join(resources, os.pardir, "modelDescription.xml")).getroot()
+        for sv in root.iter("ScalarVariable"):
+            if sv.get("name") == name:
+                el = sv.find("String")
+                return el.get("start") if el is not None else None
+    except Exception:  # no readable modelDescription (an in-process test): keep the default
+        return None
+    return None
+
+
 class UAVARMReference(boot.CoreSlave):
     """The reference FMU; variables from ``fmi_support.reference_spec()``."""
 
@@ -35,6 +52,13 @@ class UAVARMReference(boot.CoreSlave):
         self._gen_params = None   # the parameter values it was built with
         self._t = 0.0             # current communication point
         self._y = None            # {name: value} at self._t
+        # The modelDescription's start value is this FMU's default. SSP tools set no String
+        # from a parameter set (OMSimulator 2.1.3 reads none from an SSV, FMPy's master sets
+        # none), so an SSP whose scenario needs a waypoint file writes it as the start value
+        # of the FMU it embeds (cosim.ssp), and it must hold without any host setting it.
+        start = _string_start(self.resources, "waypoints.file")
+        if start:
+            self.params.waypoints.file = start
 
     def _waypoint_base_dir(self, filename):
         """Folder that a relative ``waypoints.file`` is taken relative to (None: the cwd)."""

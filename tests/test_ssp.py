@@ -131,9 +131,9 @@ def test_parameters_are_start_values_plus_tower_placement(ssp, dist, mds):
     expected = {}
     for name, md in mds.items():
         for v in md.modelVariables:
-            if v.causality != "parameter":
+            if v.causality != "parameter" or v.type == "String":  # Strings are kept out of the SSV
                 continue
-            conv = {"Real": float, "Integer": int, "String": lambda s: s or ""}[v.type]
+            conv = {"Real": float, "Integer": int}[v.type]
             expected[f"{name}.{v.name}"] = conv(v.start)
     expected.update(scenario)
     assert values == expected  # exact: Reals are written with repr
@@ -145,7 +145,7 @@ def test_overrides_reach_the_parameter_set_and_bad_names_are_refused(dist, tmp_p
     assert values["plant.payload.m"] == 0.2
     assert values["controller.mode"] == 2
     assert values["reference.scenario"] == get_scenario("hover").id
-    with pytest.raises(SSPError, match="no parameter 'nope'"):
+    with pytest.raises(ScenarioError, match="no parameter 'nope'"):
         write_ssp(dist, tmp_path / "bad.ssp", overrides=["plant.nope=1"])
     with pytest.raises(ScenarioError):
         write_ssp(dist, tmp_path / "bad.ssp", "no-such-scenario")
@@ -231,3 +231,48 @@ def test_fmpy_ssp_equals_jacobi_master(ssp, dist):
     assert dev <= 1e-9, f"{worst}: max deviation {dev:.3e}"
     # the run is not trivial: the controller worked against the zero-input first step
     assert np.ptp(ours["controller.u.f"][1:]) > 1e-3
+
+
+# ---------------------------------------------------------------------------------------------
+# What OMSimulator needs, and Strings (issue 10)
+# ---------------------------------------------------------------------------------------------
+
+OMS = "{https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd}"
+
+
+def test_system_carries_omsimulators_fixed_step_master(ssp):
+    import xml.etree.ElementTree as ET
+
+    with zipfile.ZipFile(ssp) as zf:
+        root = ET.fromstring(zf.read(SSD_ENTRY))
+    system = root.find("{http://ssp-standard.org/SSP1/SystemStructureDescription}System")
+    ann = system.find("{http://ssp-standard.org/SSP1/SystemStructureDescription}Annotations/"
+                      "{http://ssp-standard.org/SSP1/SystemStructureCommon}Annotation")
+    assert ann.get("type") == "org.openmodelica"
+    master = ann.find(f"{OMS}Annotations/{OMS}SimulationInformation/{OMS}FixedStepMaster")
+    assert master.get("description") == "oms-ma"
+    assert float(master.get("stepSize")) == get_scenario("tower").step
+    assert float(master.get("absoluteTolerance")) > 0 and float(master.get("relativeTolerance")) > 0
+    assert list(system)[-1].tag.endswith("}Annotations")  # the schema puts it last
+
+
+def test_no_string_in_the_parameter_set(ssp):
+    with zipfile.ZipFile(ssp) as zf:
+        ssv = zf.read(SSV_RESOURCE).decode()
+    assert "<ssv:String" not in ssv and "waypoints.file" not in ssv
+
+
+def test_a_waypoint_ssp_carries_its_file_and_runs_in_fmpy(dist, tmp_path):
+    wp = tmp_path / "mine.csv"
+    wp.write_text("t,x,y,z,phi,theta,psi\n0,0,0,0.55,0,0,0\n0.2,0,0,0.65,0,0,0\n")
+    path = write_ssp(dist, tmp_path / "wp.ssp", "waypoints", overrides=[f"reference.waypoints.file={wp}"])
+    with zipfile.ZipFile(path) as zf, zipfile.ZipFile(zf.open("resources/UAVARMReference.fmu")) as fmu:
+        assert fmu.read("resources/uavarm_ssp/mine.csv") == wp.read_bytes()
+        md = fmu.read("modelDescription.xml").decode()
+    assert 'name="waypoints.file"' in md and '<String start="uavarm_ssp/mine.csv"' in md
+    exp = read_default_experiment(path)
+    assert exp["stop_time"] == pytest.approx(0.2 + 2.0)  # the file's last waypoint + the hold
+    wp.unlink()  # the archive needs no file outside it
+    res = run_ssp(path, stop_time=0.3)
+    assert res["reference.ref.p.z"][-1] == pytest.approx(0.65, abs=1e-12)
+    assert res["reference.ref.p.z"][50] > 0.55 + 1e-3

@@ -1,0 +1,108 @@
+"""The kit in independent FMI tools: the SSP in OMSimulator, each FMU in the FMI compliance checker.
+
+The tools are found through the environment (``OMSIMULATOR``, ``FMUCHECK``), else at
+``../shared/tools/...`` beside the repository; a test is skipped, saying why, without them.
+Both tools exit 0 even when a run fails, so the tests read their logs and result files.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+TOOLS = ROOT.parent / "shared" / "tools"
+# Long enough to leave the start transient: the EE error is judged after EE_FROM.
+OMS_STOP, EE_FROM, EE_TOL = 4.0, 3.0, 1e-3
+CHECK_STOP, CHECK_STEP = 0.05, 1e-3
+
+
+def _tool(env: str, default: Path) -> Path:
+    given = os.environ.get(env)
+    path = Path(given) if given else default
+    if not path.is_file():
+        where = f"${env} = {given}" if given else f"{default} (set ${env} to use another)"
+        pytest.skip(f"{path.name} not found: {where}")
+    return path
+
+
+def _problems(log: str) -> list[str]:
+    """Log lines that report an error or a warning, and a non-zero count in a summary."""
+    bad = [line for line in log.splitlines() if re.match(r"\s*(error|warning)\b", line, re.I)]
+    bad += [m.group(0) for m in re.finditer(r"\b([1-9]\d*) (error|warning)s?\b", log, re.I)]
+    return bad
+
+
+@pytest.fixture(scope="module")
+def oms():
+    return _tool("OMSIMULATOR", TOOLS / "omsimulator" / "bin" / "OMSimulator")
+
+
+def _run_oms(oms, ssp: Path, folder: Path, stop: float):
+    result = folder / "result.csv"
+    proc = subprocess.run([str(oms), f"--stopTime={stop:g}", "--stepSize=0.001", f"--resultFile={result}",
+                           f"--tempDir={folder / 'oms_tmp'}", str(ssp)],
+                          capture_output=True, text=True, cwd=folder, timeout=900)
+    log = proc.stdout + proc.stderr
+    assert result.is_file(), f"OMSimulator wrote no result file:\n{log}"
+    data = np.genfromtxt(result, delimiter=",", names=True, deletechars="")
+    # The signals are named <model>.<system>.<component>.<variable>.
+    prefix = next(n for n in data.dtype.names if n.endswith(".plant.ee.p.x"))[: -len("plant.ee.p.x")]
+    return log, data, prefix
+
+
+def test_the_ssp_runs_in_omsimulator(oms, dist, tmp_path):
+    from cosim.ssp import write_ssp
+
+    ssp = write_ssp(dist, tmp_path / "UAVARM.ssp")  # the tower scenario, as `uavarm build` ships it
+    log, data, p = _run_oms(oms, ssp, tmp_path, OMS_STOP)
+    assert _problems(log) == [], log
+    t = data["time"]
+    assert t[-1] == pytest.approx(OMS_STOP)  # it ran to the end, not stopped at a failure
+    ee = np.column_stack([data[f"{p}plant.ee.p.{k}"] for k in "xyz"])
+    ref = np.column_stack([data[f"{p}reference.ref.p.{k}"] for k in "xyz"])
+    err = np.linalg.norm(ee - ref, axis=1)[t >= EE_FROM]
+    assert err.size and np.all(np.isfinite(err))
+    assert err.max() <= EE_TOL, f"EE error after {EE_FROM:g} s up to {1e3 * err.max():.3f} mm"
+    # the scenario's placement came through the parameter set: the EE starts on the reference
+    assert ee[0] == pytest.approx([0.0, 0.0, 0.55], abs=1e-9)
+    assert ref[-1, 2] > 1.0  # and the tracked reference moved: the tower flight is under way
+
+
+def test_a_waypoint_ssp_runs_in_omsimulator(oms, dist, tmp_path):
+    from cosim.ssp import write_ssp
+
+    wp = tmp_path / "up.csv"
+    wp.write_text("t,x,y,z,phi,theta,psi\n0,0,0,0.55,0,0,0\n0.3,0,0,0.6,0,0,0\n")
+    ssp = write_ssp(dist, tmp_path / "wp.ssp", "waypoints", overrides=[f"reference.waypoints.file={wp}"])
+    wp.unlink()  # the archive carries it
+    log, data, p = _run_oms(oms, ssp, tmp_path, 0.4)
+    assert _problems(log) == [], log
+    assert data["time"][-1] == pytest.approx(0.4)
+    assert data[f"{p}reference.ref.p.z"][-1] == pytest.approx(0.6, abs=1e-12)
+
+
+@pytest.mark.parametrize("model", ["UAVARMPlant", "UAVARMController", "UAVARMReference"])
+def test_fmucheck_passes_each_fmu(dist, tmp_path, model):
+    exe = _tool("FMUCHECK", TOOLS / "fmucheck" / "fmuCheck.linux64")
+    out = tmp_path / "out.csv"
+    proc = subprocess.run([str(exe), "-h", f"{CHECK_STEP:g}", "-s", f"{CHECK_STOP:g}", "-o", str(out),
+                           str(dist / f"{model}.fmu")], capture_output=True, text=True, cwd=tmp_path,
+                          timeout=300)
+    log = proc.stdout + proc.stderr
+    assert f"Simulation finished successfully at time {CHECK_STOP:g}" in log, log
+    assert re.search(r"FMU reported:\s+0 warning\(s\) and error\(s\)", log), log
+    assert re.search(r"Checker reported:\s+0 Warning\(s\)\s+0 Error\(s\)", log), log
+    data = np.genfromtxt(out, delimiter=",", names=True, deletechars="")
+    assert data["time"][-1] == pytest.approx(CHECK_STOP)
+    if model == "UAVARMPlant":
+        # inputs at their start values (no thrust): the whole vehicle falls freely from rest,
+        # drag (0.3 N.s/m at < 0.5 m/s on 1.75 kg) changing the drop by less than 0.1 mm
+        drop = 1.0 - data["p.z"][-1]
+        assert drop == pytest.approx(0.5 * 9.81 * CHECK_STOP ** 2, abs=1e-4)
+        assert math.isclose(data["q1"][-1], 0.0, abs_tol=1e-12)

@@ -202,7 +202,7 @@ def main(argv=None) -> None:
     args = ap.parse_args(argv)
     print(f"Python {sys.version.split()[0]}, numpy {np.__version__}, pinocchio {pin.__version__}; "
           f"best of {args.repeat}")
-    bench_chain("default arm (MODEL.md 2)", arm_chain(ModelParams()), args.repeat)
+    bench_chain("default arm (docs/model.md)", arm_chain(ModelParams()), args.repeat)
     for n in args.joints:
         bench_chain(f"generic {n}-joint arm, unaligned axes, payload", generic_chain(n), args.repeat)
 

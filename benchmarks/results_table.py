@@ -1,7 +1,7 @@
 """The README's results table: every scenario under every controller mode, on the core loop.
 
 Run ``python benchmarks/results_table.py [--update-readme]``. Each row runs one scenario at a
-1 ms control step with default parameters (MODEL.md section 7) and reports the EE errors over
+1 ms control step with default parameters (docs/model.md, "Scenarios") and reports the EE errors over
 the scenario's measurement window, the peak rotor thrust against its limit and whether the run
 finished. Two extra rows for the coordinated mode: ``circle`` with an unknown 0.1 kg payload,
 and the time for V to fall below 1 % from an initial EE offset of 0.3 m and 10 deg.

@@ -1,4 +1,4 @@
-"""Step consistency of one FMI 2.0 co-simulation FMU (MODEL.md section 8).
+"""Step consistency of one FMI 2.0 co-simulation FMU (docs/model.md, "Consistency").
 
 The FMU runs alone once per communication step on the same input signal; every Real output is
 compared at the instants that all runs share against the run with the smallest step. An FMU

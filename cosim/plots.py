@@ -1,7 +1,7 @@
 """Figures and an animated GIF of one co-simulation result (columns ``<instance>.<variable>``).
 
 A result is a numpy structured array or a mapping of equal-length 1-D arrays, with a ``time``
-column and the FMU variables of MODEL.md section 5 under the instance names ``plant``,
+column and the FMU variables of docs/model.md ("FMU interfaces") under the instance names ``plant``,
 ``controller`` and ``reference``. Figures whose columns are absent are skipped, so the same
 call serves a closed-loop run and a plant-only run. Rendering uses the Agg backend only.
 """
@@ -24,7 +24,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
 DPI = 110
 
-# MODEL.md section 4 defaults. cosim/ does not import the core package, so they are repeated
+# Defaults of docs/model.md, "Parameters". cosim/ does not import the core package, so they are repeated
 # here; tests/test_plots.py checks them against uavarm_core.params so they cannot drift.
 DEFAULT_LIMITS = {"f_max": 10.0, "tau_max": 5.0}
 DEFAULT_CHAIN_GEOMETRY = {"d0": 0.05, "l1": 0.15, "l2": 0.25, "L": 0.215}
@@ -135,7 +135,7 @@ def _merge_options(user, defaults: dict, aliases: dict, what: str) -> dict:
 # --------------------------------------------------------------------------------------------
 
 def euler_to_rot(euler: np.ndarray) -> np.ndarray:
-    """``R = Rz(psi) Ry(theta) Rx(phi)`` (MODEL.md section 1).
+    """``R = Rz(psi) Ry(theta) Rx(phi)`` (docs/model.md, "Frames and conventions").
 
     Parameters
     ----------
@@ -244,7 +244,7 @@ def _ry(a: np.ndarray) -> np.ndarray:
 
 def arm_points(p: np.ndarray, R: np.ndarray, q1: np.ndarray, q2: np.ndarray,
                geometry: dict | None = None) -> np.ndarray:
-    """World positions of the body origin, joint 1, joint 2 and the tool point (MODEL.md s. 2).
+    """World positions of the body origin, joint 1, joint 2 and the tool point (docs/model.md, "The arm").
 
     Parameters
     ----------
@@ -583,14 +583,14 @@ def plot_run(result, out_dir, *, title: str = "", limits: dict | None = None, wi
     Parameters
     ----------
     result : numpy structured array or mapping of 1-D arrays
-        ``time`` and ``<instance>.<variable>`` columns (MODEL.md section 5).
+        ``time`` and ``<instance>.<variable>`` columns (docs/model.md, "FMU interfaces").
     out_dir : str or Path
         Created if missing.
     title : str
         Names the scenario and mode; prefixes every figure title.
     limits : dict, optional
         ``f_max`` [N] (one rotor) and ``tau_max`` [N.m] (joints), also accepted under the plant
-        names ``rotor.f_max`` and ``arm.tau_max``; defaults of MODEL.md section 4.
+        names ``rotor.f_max`` and ``arm.tau_max``; defaults of docs/model.md, "Parameters".
     window : (float, float), None or "default", [s]
         The measurement window the error statistics cover and outside which the error plot
         is shaded: give the run's (``ScenarioRun.window``, as ``uavarm run`` does) so that

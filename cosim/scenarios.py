@@ -2,7 +2,7 @@
 
 A scenario fixes the reference (the Reference FMU's ``scenario`` parameter), the run time,
 the communication step and the initial state: the UAV starts at rest, level, with the arm
-hanging, placed so that the EE is at the reference's initial pose (MODEL.md section 7). The
+hanging, placed so that the EE is at the reference's initial pose (docs/model.md, "Scenarios"). The
 initial pose is read from the Reference FMU itself and the hanging arm's length from the
 Plant FMU's parameters, so this module needs only the FMUs.
 """

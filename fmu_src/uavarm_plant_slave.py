@@ -1,4 +1,4 @@
-"""UAVARMPlant: the flying arm as an FMI 2.0 co-simulation slave (MODEL.md section 5).
+"""UAVARMPlant: the flying arm as an FMI 2.0 co-simulation slave (docs/model.md, "FMU interfaces").
 
 A thin adapter of ``uavarm_core.plant.PlantModel``: inputs are held over a communication step,
 the core integrates on sub-steps of at most ``solver.h_max`` landing on the communication point,

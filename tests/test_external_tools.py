@@ -1,7 +1,7 @@
 """The kit in independent FMI tools: the SSP in OMSimulator, each FMU in the FMI compliance checker.
 
-The tools are found through the environment (``OMSIMULATOR``, ``FMUCHECK``), else at
-``../shared/tools/...`` beside the repository; a test is skipped, saying why, without them.
+The tools are found through the environment (``OMSIMULATOR``, ``FMUCHECK``), else in the
+``shared/tools`` folder beside the repository's; a test is skipped, saying why, without them.
 Both tools exit 0 even when a run fails, so the tests read their logs and result files.
 """
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""EE kinematics: the closed form of MODEL.md section 2, the D-H table, eq. (20)'s D_E and its
+"""EE kinematics: the closed form of docs/model.md ("The arm"), the D-H table, eq. (20)'s D_E and its
 time derivative, and the arm Jacobians, each against an independent computation."""
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def zyx_euler(R):
 
 
 def closed_form(params: ModelParams, p, R, q):
-    """MODEL.md section 2: p_E = p + R (b + Rx(q1)([0,0,-l1] + Ry(q2)[0,0,-l2])), R_WE."""
+    """docs/model.md, "The arm": p_E = p + R (b + Rx(q1)([0,0,-l1] + Ry(q2)[0,0,-l2])), R_WE."""
     a = params.arm
     b = np.array([0.0, 0.0, -a.d0])
     r_E = b + Rx(q[0]) @ (np.array([0.0, 0.0, -a.l1]) + Ry(q[1]) @ np.array([0.0, 0.0, -a.l2]))

@@ -1,4 +1,4 @@
-"""Parameter defaults against MODEL.md section 4, metadata, and validation of bad values."""
+"""Parameter defaults against docs/model.md ("Parameters"), metadata, and validation of bad values."""
 from __future__ import annotations
 
 import math
@@ -9,7 +9,7 @@ import pytest
 from uavarm_core.params import ModelParams, PlantParams, validate_model_params, validate_plant_params
 from uavarm_core.paramtools import ParameterError, iter_params, set_param
 
-# MODEL.md section 4, copied literally: name -> (default, unit).
+# docs/model.md, "Parameters", copied literally: name -> (default, unit).
 MODEL_MD_TABLE = {
     "g": (9.81, "m/s2"),
     "body.m": (1.5, "kg"),
@@ -83,8 +83,8 @@ def test_plant_parameter_names_are_model_md_table():
 def test_default_and_unit_match_model_md(name):
     info = {i.name: i for i in iter_params(PlantParams())}[name]
     value, unit = MODEL_MD_TABLE[name]
-    assert info.value == value, f"{name}: default {info.value!r}, MODEL.md says {value!r}"
-    assert info.unit == unit, f"{name}: unit {info.unit!r}, MODEL.md says {unit!r}"
+    assert info.value == value, f"{name}: default {info.value!r}, the model document says {value!r}"
+    assert info.unit == unit, f"{name}: unit {info.unit!r}, the model document says {unit!r}"
     assert isinstance(info.value, float)
 
 

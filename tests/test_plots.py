@@ -1,5 +1,5 @@
 """cosim.plots: the figures and the GIF of a run, on a synthetic result built independently
-(SciPy rotations, MODEL.md section 2 closed form) and checked against the core where it can be."""
+(SciPy rotations, the closed form of docs/model.md, "The arm") and checked against the core."""
 from __future__ import annotations
 
 import os
@@ -52,7 +52,7 @@ def synthetic_result(T=10.0, dt=0.01, *, controller=True, reference=True, as_dic
     R = rot.as_matrix()
     q1 = -euler[:, 0] + 0.01 * np.sin(3.0 * t)
     q2 = -euler[:, 1] + 0.01 * np.cos(2.0 * t)
-    # MODEL.md section 2: p_E = p + R (b + Rx(q1) ([0, 0, -l1] + Ry(q2) [0, 0, -l2]))
+    # docs/model.md, "The arm": p_E = p + R (b + Rx(q1) ([0, 0, -l1] + Ry(q2) [0, 0, -l2]))
     r_L1 = np.array([0, 0, -l1]) + _ry(q2) @ np.array([0, 0, -l2])
     r_E = np.einsum("nij,nj->ni", R, np.array([0, 0, -d0]) + np.einsum("nij,nj->ni", _rx(q1), r_L1))
     p = ee_p - r_E

@@ -522,7 +522,7 @@ def test_scenario_table():
 def test_output_names_units_and_slices():
     assert len(REF_OUTPUTS) == len(set(REF_OUTPUTS)) == 24
     assert set(REF_OUTPUT_INFO) == set(REF_OUTPUTS)
-    # The controller's input names (MODEL.md section 5) and the plant's disturbance inputs.
+    # The controller's input names (docs/model.md, "FMU interfaces") and the plant's disturbance inputs.
     for name in ("ref.p.x", "ref.euler.theta", "ref.v.z", "ref.euler_rate.psi", "ref.a.y",
                  "ref.euler_acc.phi", "wind.x", "F_ext.z"):
         assert name in REF_OUTPUTS

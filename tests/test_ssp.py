@@ -104,7 +104,7 @@ def test_connections_are_name_to_name(ssp, dist):
            for c in ssd.system.connections}
     want = set(connect_by_name({k: dist / f for k, f in FMU_FILES.items()}))
     assert got == want
-    # the four groups of MODEL.md section 5
+    # the four groups of docs/model.md, "FMU interfaces"
     assert ("plant.quat.w", "controller.quat.w") in got
     assert ("reference.ref.euler_acc.psi", "controller.ref.euler_acc.psi") in got
     assert ("controller.u.tau_q2", "plant.u.tau_q2") in got

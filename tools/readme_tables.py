@@ -1,8 +1,8 @@
-"""Generate the README's parameter tables from the parameter dataclasses.
+"""Generate the parameter tables of the README and docs/model.md from the parameter dataclasses.
 
 ``python tools/readme_tables.py`` rewrites the blocks between ``<!-- params:NAME:begin -->``
-and ``<!-- params:NAME:end -->`` in README.md; ``--check`` only reports whether they are
-current (the test suite runs it, so the README cannot drift from the code).
+and ``<!-- params:NAME:end -->`` in README.md and docs/model.md; ``--check`` only reports
+whether they are current (the test suite runs it, so neither document can drift from the code).
 """
 from __future__ import annotations
 
@@ -41,28 +41,37 @@ def blocks() -> dict[str, str]:
     }
 
 
-def render(text: str) -> str:
+# The documents whose tables are generated, relative to the repository root.
+DOCUMENTS = ("README.md", "docs/model.md")
+
+
+def render(text: str, where: str = "README.md") -> str:
     for name, body in blocks().items():
         pat = re.compile(rf"(<!-- params:{name}:begin -->\n)(?:.*?\n)?(<!-- params:{name}:end -->)", re.S)
         text, n = pat.subn(lambda m: m.group(1) + body + "\n" + m.group(2), text)
         if n != 1:
-            raise SystemExit(f"README.md: missing <!-- params:{name}:begin/end --> markers")
+            raise SystemExit(f"{where}: missing <!-- params:{name}:begin/end --> markers")
     return text
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--check", action="store_true", help="exit 1 if README.md is out of date")
+    ap.add_argument("--check", action="store_true", help="exit 1 if a document is out of date")
     args = ap.parse_args(argv)
-    readme = ROOT / "README.md"
-    old = readme.read_text()
-    new = render(old)
-    if args.check:
-        if new != old:
-            print("README.md parameter tables are out of date: run python tools/readme_tables.py")
-            return 1
-        return 0
-    readme.write_text(new)
+    stale = []
+    for rel in DOCUMENTS:
+        doc = ROOT / rel
+        old = doc.read_text()
+        new = render(old, rel)
+        if new == old:
+            continue
+        if args.check:
+            stale.append(rel)
+        else:
+            doc.write_text(new)
+    if stale:
+        print(f"parameter tables out of date in {', '.join(stale)}: run python tools/readme_tables.py")
+        return 1
     return 0
 
 

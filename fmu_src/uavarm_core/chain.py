@@ -1,6 +1,6 @@
 """The flying arm as a kinematic chain: a floating body carrying n revolute joints.
 
-The dynamics never assume n = 2: the default roll-tilt wrist of MODEL.md section 2 is one
+The dynamics never assume n = 2: the default roll-tilt wrist of docs/model.md ("The arm") is one
 instance built by :func:`arm_chain`. Frame 0 is the body frame B; frame i (i = 1..n) is link i's
 frame, obtained from frame i-1 by translating by ``offset`` and rotating by ``q_i`` about
 ``axis`` (both in frame i-1 coordinates; the axis is the same in frame i).
@@ -93,7 +93,7 @@ EZ = np.array([0.0, 0.0, 1.0])
 
 
 def arm_chain(p: ModelParams) -> Chain:
-    """The default roll-tilt wrist of MODEL.md section 2 from the model parameters."""
+    """The default roll-tilt wrist of docs/model.md ("The arm") from the model parameters."""
     a = p.arm
     links = (
         Link(np.array([0.0, 0.0, -a.d0]), EX, a.m1, np.array([0.0, 0.0, -a.c1]),

@@ -22,7 +22,7 @@ from .rotation import euler_to_rot, so3_log
 
 def place_plant(plant: PlantParams, p_E: np.ndarray, euler_E: np.ndarray) -> PlantParams:
     """Plant parameters whose initial state puts the EE at ``p_E``: at rest, level, arm hanging
-    (``q = 0``), UAV yaw = the EE yaw (MODEL.md section 7)."""
+    (``q = 0``), UAV yaw = the EE yaw (docs/model.md, "Scenarios")."""
     from .chain import arm_chain
     from .dynamics import tool_point
 
@@ -167,7 +167,7 @@ def tracking_metrics(res: dict, t_from: float = 5.0, t_to: float | None = None,
 
 
 def measurement_window(scenario: str | int, t_end: float) -> tuple[float, float]:
-    """The interval over which a scenario's tracking errors are measured (MODEL.md section 7).
+    """The interval over which a scenario's tracking errors are measured (docs/model.md, "Scenarios").
 
     ``tower``: its 5 s hold at the bulb (through the gust); ``step``: from 3 s after the
     smoothed step ends; ``wrist``: from t = 1 s; otherwise from ``t_measure`` (5 s) to the end.

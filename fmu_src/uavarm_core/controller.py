@@ -5,7 +5,7 @@ keep their few internal states (integrators, command filters) in :class:`Control
 FMU adapter or a script drives with :meth:`Controller.output` (read-only, valid whenever the
 inputs are known) and :meth:`Controller.advance` (moves the internal states over a step).
 
-The coordinated law (MODEL.md section 6, docs/controller.md):
+The coordinated law (docs/controller.md):
 
 * The EE position is produced by the translation of the system's centre of mass (CoM), whose
   acceleration only thrust, gravity, drag and external forces change. The CoM reference is the
@@ -121,7 +121,7 @@ def validate_controller_params(p: ControllerParams) -> None:
 
 @dataclass
 class Measurement:
-    """The plant state as the controller reads it (MODEL.md section 5 controller inputs)."""
+    """The plant state as the controller reads it (docs/model.md, "FMU interfaces")."""
 
     p: np.ndarray      # (3,) body position in W [m]
     quat: np.ndarray   # (4,) R_WB, (w, x, y, z)

@@ -1,4 +1,4 @@
-"""Kinematics and dynamics of the floating body with an n-joint revolute arm (MODEL.md 2-3).
+"""Kinematics and dynamics of the floating body with an n-joint revolute arm (docs/model.md).
 
 Spatial algebra in the style of Featherstone: a spatial motion vector is ``[omega; v]``
 (angular first) in the coordinates of the frame it belongs to. Each rigid body k contributes

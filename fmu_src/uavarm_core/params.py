@@ -1,7 +1,7 @@
 """Plant parameters: one dataclass per component, the single source of every default.
 
 Field metadata carries unit and description; the FMU variables, the modelDescription units and
-the README's parameter table are generated from these classes (MODEL.md section 4).
+the README's parameter table are generated from these classes (docs/model.md, "Parameters").
 """
 from __future__ import annotations
 
@@ -108,7 +108,7 @@ class ModelParams:
 
 @dataclass
 class PlantParams(ModelParams):
-    """Everything the plant FMU exposes as parameters (MODEL.md section 4)."""
+    """Everything the plant FMU exposes as parameters (docs/model.md, "Parameters")."""
 
     solver: SolverParams = group(SolverParams)
     init: InitParams = group(InitParams)

@@ -1,4 +1,4 @@
-"""The plant: state, fixed-step RK4 integration and outputs of the flying arm (MODEL.md 3, 8).
+"""The plant: state, fixed-step RK4 integration and outputs of the flying arm (docs/model.md).
 
 The state is ``x = [p (3), quat (4), q (n), v_B (3), omega_B (3), dq (n)]`` plus the four motor
 thrusts. One call of :meth:`PlantModel.step` integrates one communication step on equal
@@ -274,7 +274,7 @@ class PlantModel:
 
     # ------------------------------------------------------------------ outputs
     def outputs(self) -> dict[str, float]:
-        """Output values by name at the current state (MODEL.md section 5, UAVARMPlant)."""
+        """Output values by name at the current state (docs/model.md, "FMU interfaces": UAVARMPlant)."""
         x, L = self.x, self.layout
         qw, qx, qy, qz = x[L.quat]
         R = _quat_rot(qw, qx, qy, qz)

@@ -1,4 +1,4 @@
-"""End-effector reference trajectories and scenario disturbances (MODEL.md sections 5 and 7).
+"""End-effector reference trajectories and scenario disturbances (docs/model.md, "Scenarios").
 
 Each scenario is an analytic EE pose ``[p (3), euler (3)]`` with exact first and second time
 derivatives, plus the scenario's wind and external force. Everything here is pure Python and
@@ -6,7 +6,7 @@ numpy; the UAVARMReference FMU only unpacks parameters, calls
 :meth:`ReferenceGenerator.sample_vector` and copies the result to the outputs named in
 :data:`REF_OUTPUTS`.
 
-Design choices (written down because MODEL.md leaves them open):
+Design choices (written down here and in docs/model.md, "Scenarios"):
 
 - Pose paths are piecewise quintic ("minimum jerk", rest to rest) between pose knots, so every
   scenario except circle and helix is one :class:`_PoseKnots` table. Euler angles are blended
@@ -214,7 +214,7 @@ class ReferenceParams:
 
 @dataclass(frozen=True)
 class Scenario:
-    """One row of the scenario table (MODEL.md section 7).
+    """One row of the scenario table (docs/model.md, "Scenarios").
 
     Attributes
     ----------
@@ -873,7 +873,8 @@ class ReferenceGenerator:
 def _wrist_knots(w: WristParams) -> _PoseKnots:
     x, y, z = w.p.x, w.p.y, w.p.z
     r, p = w.roll, w.pitch
-    # MODEL.md: roll 0->r, pitch 0->p, roll r->-r, pitch p->-p, roll and pitch ->0, yaw 0->yaw.
+    # docs/model.md, "Scenarios": roll 0->r, pitch 0->p, roll r->-r, pitch p->-p, roll and
+    # pitch ->0, yaw 0->yaw.
     attitudes = [(r, 0.0, 0.0), (r, p, 0.0), (-r, p, 0.0), (-r, -p, 0.0), (0.0, 0.0, 0.0),
                  (0.0, 0.0, w.yaw)]
     t = w.t0
@@ -938,7 +939,7 @@ def tower_phases(params: ReferenceParams) -> dict[str, tuple[float, float]]:
 
 def initial_pose(params: ReferenceParams,
                  base_dir: Optional[str] = None) -> tuple[np.ndarray, np.ndarray]:
-    """EE pose at t = 0, for placing the UAV (MODEL.md section 7).
+    """EE pose at t = 0, for placing the UAV (docs/model.md, "Scenarios").
 
     Returns
     -------

@@ -1,7 +1,7 @@
 """Rotations: ZYX Euler angles (the paper's eq. 12), unit quaternions, skew matrices.
 
-Conventions (MODEL.md section 1): ``R = Rz(psi) @ Ry(theta) @ Rx(phi)`` maps body to world;
-quaternions are ``(w, x, y, z)``, scalar first, Hamilton product.
+Conventions (docs/model.md, "Frames and conventions"): ``R = Rz(psi) @ Ry(theta) @ Rx(phi)``
+maps body to world; quaternions are ``(w, x, y, z)``, scalar first, Hamilton product.
 """
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Signal names, units and descriptions of the three FMUs (MODEL.md section 5).
+"""Signal names, units and descriptions of the three FMUs (docs/model.md, "FMU interfaces").
 
 Ordered tuples of names drive array slices, FMU registration order and the connection table;
 nothing else in the kit spells these names.

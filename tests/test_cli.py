@@ -134,9 +134,18 @@ def test_waypoints_without_a_file_says_so(cli_dist, tmp_path):
     (["check-steps", "nowhere.fmu"], "no FMU file nowhere.fmu"),
     (["check-steps", "x.fmu", "--steps", "a,b"], "expected comma-separated step sizes"),
 ])
-def test_usage_errors_are_one_line_with_exit_status_2(cli_dist, tmp_path, args, says):
-    out_dir = ["--out", tmp_path] if args[0] == "run" else []
-    code, out = uavarm("--dist", cli_dist, *args, *out_dir)
+def test_usage_errors_are_one_line_with_exit_status_2(cli_dist, tmp_path, args, says, capsys, monkeypatch):
+    # in-process, to keep CI quick; test_debug_shows_the_traceback runs the command as a user does
+    from cosim.cli import main
+
+    monkeypatch.chdir(ROOT)
+    out_dir = ["--out", str(tmp_path)] if args[0] == "run" else []
+    try:
+        code = main(["--dist", str(cli_dist), *args, *out_dir])
+    except SystemExit as exc:  # argparse's usage errors
+        code = exc.code
+    captured = capsys.readouterr()
+    out = captured.out + captured.err
     assert code == 2, out
     assert len(out.strip().splitlines()) == 1, out
     assert "Traceback" not in out and says in out
@@ -144,6 +153,8 @@ def test_usage_errors_are_one_line_with_exit_status_2(cli_dist, tmp_path, args, 
 
 
 def test_debug_shows_the_traceback(cli_dist, tmp_path):
+    code, out = uavarm("--dist", cli_dist, "run", "circle", "--step", "0", "--out", tmp_path)
+    assert code == 2 and out.strip() == "uavarm run: step = 0.0: must be a positive number of seconds"
     code, out = uavarm("--dist", cli_dist, "run", "circle", "--step", "0", "--debug", "--out", tmp_path)
     assert code == 2
     assert "Traceback" in out and "ScenarioError" in out and "step = 0" in _last_line(out)

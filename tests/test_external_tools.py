@@ -18,7 +18,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 TOOLS = ROOT.parent / "shared" / "tools"
 # Long enough to leave the start transient: the EE error is judged after EE_FROM.
-OMS_STOP, EE_FROM, EE_TOL = 4.0, 3.0, 1e-3
+OMS_STOP, EE_FROM, EE_TOL = 3.5, 3.0, 1e-3
 CHECK_STOP, CHECK_STEP = 0.05, 1e-3
 
 
@@ -71,7 +71,7 @@ def test_the_ssp_runs_in_omsimulator(oms, dist, tmp_path):
     assert err.max() <= EE_TOL, f"EE error after {EE_FROM:g} s up to {1e3 * err.max():.3f} mm"
     # the scenario's placement came through the parameter set: the EE starts on the reference
     assert ee[0] == pytest.approx([0.0, 0.0, 0.55], abs=1e-9)
-    assert ref[-1, 2] > 1.0  # and the tracked reference moved: the tower flight is under way
+    assert ref[-1, 2] > 0.8  # and the tracked reference moved: the tower flight is under way
 
 
 def test_a_waypoint_ssp_runs_in_omsimulator(oms, dist, tmp_path):

@@ -40,10 +40,11 @@ def cmd_build(args) -> int:
 
 def cmd_list(args) -> int:
     _ensure_core_on_path()
-    from uavarm_core.reference import SCENARIOS
+    from uavarm_core.reference import SCENARIOS, WAYPOINT_HOLD
 
     for sc in SCENARIOS:
-        print(f"{sc.name:<10} {sc.t_end:5.0f} s  {sc.description}")
+        print(f"{sc.name:<10} {sc.t_end:5.0f} s  {sc.description}" if sc.name != "waypoints" else
+              f"{sc.name:<10} {'file':>5}    {sc.description}; runs to the last waypoint + {WAYPOINT_HOLD:g} s")
     return 0
 
 

@@ -106,3 +106,23 @@ def test_fmucheck_passes_each_fmu(dist, tmp_path, model):
         drop = 1.0 - data["p.z"][-1]
         assert drop == pytest.approx(0.5 * 9.81 * CHECK_STOP ** 2, abs=1e-4)
         assert math.isclose(data["q1"][-1], 0.0, abs_tol=1e-12)
+
+
+def test_the_readmes_lua_script_records_only_the_chosen_signals(oms, dist, tmp_path):
+    """The README's way to make OMSimulator faster runs, and records just the six EE signals."""
+    from cosim.ssp import write_ssp
+
+    readme = (ROOT / "README.md").read_text()
+    (script,) = re.findall(r"^ *```lua\n(.*?)^ *```", readme, re.S | re.M)
+    ssp = write_ssp(dist, tmp_path / "UAVARM.ssp")
+    script = script.replace('"dist/UAVARM.ssp"', f'"{ssp}"').replace("oms_setStopTime(model, 5.0)",
+                                                                     "oms_setStopTime(model, 0.2)")
+    assert "0.2" in script and str(ssp) in script
+    (tmp_path / "run.lua").write_text(script)
+    proc = subprocess.run([str(oms), "run.lua"], capture_output=True, text=True, cwd=tmp_path, timeout=600)
+    log = proc.stdout + proc.stderr
+    assert _problems(log) == [], log
+    data = np.genfromtxt(tmp_path / "r.csv", delimiter=",", names=True, deletechars="")
+    assert sorted(data.dtype.names) == sorted(["time"] + [f"UAVARM.UAVARM.{s}.{k}" for s in ("plant.ee.p", "reference.ref.p")
+                                                          for k in "xyz"])
+    assert data["time"][-1] == pytest.approx(0.2)

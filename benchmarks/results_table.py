@@ -1,7 +1,7 @@
 """The README's results table: every scenario under every controller mode, on the core loop.
 
 Run ``python benchmarks/results_table.py [--update-readme]``. Each row runs one scenario at a
-1 ms control step with default parameters (the scenarios of README "Scenarios") and reports
+1 ms control step with default parameters (docs/model.md, "Scenarios") and reports
 whether the EE stayed bounded (the run finished and the EE position error stayed below
 ``BOUND``), the first time the EE position error exceeded 10 cm, the EE errors over the
 scenario's measurement window (only where bounded), the peak rotor thrust against its limit and

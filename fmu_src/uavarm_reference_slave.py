@@ -11,6 +11,7 @@ A missing or malformed file is logged at exitInitializationMode (file, line, wha
 and every step is refused.
 """
 import copy
+import math
 import os
 
 import uavarm_boot
@@ -24,6 +25,23 @@ fmi = core.fmi_support
 _NAN = float("nan")
 
 
+def _string_start(resources, name):
+    """The start value of String variable ``name`` in this FMU's modelDescription, or None."""
+    if not resources:
+        return None
+    try:
+        import xml.etree.ElementTree as ET
+
+        root = ET.parse(os.path.join(resources, os.pardir, "modelDescription.xml")).getroot()
+        for sv in root.iter("ScalarVariable"):
+            if sv.get("name") == name:
+                el = sv.find("String")
+                return el.get("start") if el is not None else None
+    except Exception:  # no readable modelDescription (an in-process test): keep the default
+        return None
+    return None
+
+
 class UAVARMReference(boot.CoreSlave):
     """The reference FMU; variables from ``fmi_support.reference_spec()``."""
 
@@ -34,6 +52,13 @@ class UAVARMReference(boot.CoreSlave):
         self._gen_params = None   # the parameter values it was built with
         self._t = 0.0             # current communication point
         self._y = None            # {name: value} at self._t
+        # The modelDescription's start value is this FMU's default. SSP tools set no String
+        # from a parameter set (OMSimulator 2.1.3 reads none from an SSV, FMPy's master sets
+        # none), so an SSP whose scenario needs a waypoint file writes it as the start value
+        # of the FMU it embeds (cosim.ssp), and it must hold without any host setting it.
+        start = _string_start(self.resources, "waypoints.file")
+        if start:
+            self.params.waypoints.file = start
 
     def _waypoint_base_dir(self, filename):
         """Folder that a relative ``waypoints.file`` is taken relative to (None: the cwd)."""
@@ -82,6 +107,13 @@ class UAVARMReference(boot.CoreSlave):
 
     def _step(self, t, h):
         t_next = t + h
+        # A master that counts t0 + k h (the kit's, and the core loop) reads the next outputs
+        # at that instant, which t + h can miss by an ulp: sample on that grid when t lies on
+        # it, so the reference is the same number on every path.
+        k = round((t_next - self._t0) / h)
+        on_grid = self._t0 + k * h
+        if abs(on_grid - t_next) <= 4.0 * math.ulp(t_next):
+            t_next = on_grid
         self._y = self._sample(self._gen, t_next)
         self._t = t_next
         return True

@@ -5,7 +5,7 @@ keep their few internal states (integrators, command filters) in :class:`Control
 FMU adapter or a script drives with :meth:`Controller.output` (read-only, valid whenever the
 inputs are known) and :meth:`Controller.advance` (moves the internal states over a step).
 
-The coordinated law (MODEL.md section 6, docs/controller.md):
+The coordinated law (docs/controller.md):
 
 * The EE position is produced by the translation of the system's centre of mass (CoM), whose
   acceleration only thrust, gravity, drag and external forces change. The CoM reference is the
@@ -123,7 +123,7 @@ def validate_controller_params(p: ControllerParams) -> None:
 
 @dataclass
 class Measurement:
-    """The plant state as the controller reads it (MODEL.md section 5 controller inputs)."""
+    """The plant state as the controller reads it (docs/model.md, "FMU interfaces")."""
 
     p: np.ndarray      # (3,) body position in W [m]
     quat: np.ndarray   # (4,) R_WB, (w, x, y, z)
@@ -231,6 +231,8 @@ class Controller:
         self.tilt_filter = CommandFilter(c.tilt_filter, 3)
         self.offset_corr = LowPass(c.offset_tau, 3)
         self.pose_filter = CommandFilter(params.decoupled.ref_filter, 4)
+        self._filters = (self.offset_filter, self.offset_filter1, self.tilt_filter, self.offset_corr,
+                         self.pose_filter)
         self.integral = [0.0, 0.0, 0.0]
         self.theta_r = None  # paper mode: Theta_r of eq. 53, set to Theta at the first step
         self._D_lin = np.diag([params.drag.lin.x, params.drag.lin.y, params.drag.lin.z])
@@ -294,12 +296,22 @@ class Controller:
             self._last_key = self._key(meas, ref)
             return ControlOutput(u, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         mode = self.params.mode
-        if mode == 0:
-            out, memo = self._coordinated(meas, ref)
-        elif mode == 1:
-            out, memo = self._paper(meas, ref)
-        else:
-            out, memo = self._decoupled(meas, ref)
+        unstarted = [f for f in self._filters if not f.ready]
+        try:
+            if mode == 0:
+                out, memo = self._coordinated(meas, ref)
+            elif mode == 1:
+                out, memo = self._paper(meas, ref)
+            else:
+                out, memo = self._decoupled(meas, ref)
+        finally:
+            # A law starts a filter at its first input; that start belongs to the inputs the
+            # loop steps with (advance), not to whatever a host read the outputs with first
+            # (an FMU's input start values at initialization): output() leaves it unstarted.
+            started = [f for f in unstarted if f.ready]
+            for f in started:
+                f.ready = False
+        memo = {**memo, "started": started}
         if not np.all(np.isfinite(out.u)):
             raise ControllerError(f"control law produced a non-finite input {out.u.tolist()}")
         self._last = memo
@@ -318,6 +330,8 @@ class Controller:
             self.output(meas, ref)
         memo = self._last
         self._last = None
+        for f in memo.get("started", ()):
+            f.ready = True  # from the start output() computed for these inputs
         if "offset_u" in memo:
             self.offset_filter.advance(memo["offset_u"], dt)
             self.offset_filter1.advance(memo["offset1_u"], dt)

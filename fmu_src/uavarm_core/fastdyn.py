@@ -26,278 +26,43 @@ inward Horner passes, and the EE Jacobians ``J_w``, ``J_v`` and their time deriv
 geometrically from the joint axes and origins in B (:func:`ee_terms_rec`). Their generated
 functions return packed doubles that become one numpy array without a per-element conversion.
 
-Everything that depends only on the chain's constants is done once, at construction: the
-bodies of :attr:`Chain.bodies` that ride on the same frame are merged into one spatial inertia,
-and the recursion above is *traced* on symbolic scalars (:class:`_Sym`) with the chain's
-numbers in place. Products with the zeros and ones of the constants (axis-aligned joint
-axes, offsets along one axis, diagonal inertias, the leaf link's constant articulated inertia)
-fold away, common subexpressions are shared, and what remains is emitted as one straight-line
-Python function on float locals, compiled once. The traced code performs exactly the float
-operations the recursion would perform on floats, in the same order, minus the ones whose
-result is known (``x*0``, ``x*1``, ``x+0``, sign flips), so it is bit-for-bit what the
-plain-float recursion (:func:`articulated_body_accel` called on floats) gives. Nothing assumes
-two joints or particular axes: another chain only gives another function.
+The recursions are *traced* once per chain structure (:mod:`uavarm_core.codegen`) into
+straight-line kernels, emitted as Python and as C. The chain's numbers (merged spatial inertias
+of the bodies riding on each frame, masses, first moments, joint offsets, tool point, total mass,
+``g``) enter the kernels as a run-time constant vector (:meth:`ChainConstants.vector`), so one
+kernel serves every parameter value of one structure: the joint axes and the positions of the
+zeros of that vector (axis-aligned joints, offsets along one axis, diagonal inertias) are the
+structure, and products with those zeros and with the axes' zeros and ones fold away. A chain
+of another structure is traced again (cached per structure in the process). Common
+subexpressions are shared. The kernels perform exactly the float operations the recursion would
+perform on floats, in the same order, minus the ones whose result is known (``x*0``, ``x*1``,
+``x+0``, sign flips), so they are bit-for-bit what the plain-float recursion
+(:func:`articulated_body_accel` called on floats) gives, in Python and in C alike. Nothing
+assumes two joints or particular axes: another chain only gives other kernels.
 
-The generated sources are kept in :attr:`FastDynamics.sources` for reading and debugging.
+Another trace can use the same recursions on the same constants: :meth:`ChainConstants.traced`
+gives the chain's constants as symbols of a :class:`uavarm_core.codegen.Tracer` (the
+controller's law calls :func:`mass_matrix_rec`, :func:`bias_force_rec`, :func:`ee_terms_rec` and
+:func:`com_body_rec` on them).
+
+The generated sources are kept in :attr:`FastDynamics.sources` (Python) and
+:attr:`FastDynamics.c_sources` for reading and debugging.
 """
 from __future__ import annotations
 
-import linecache
-import math
-import struct
-
 import numpy as np
 
+from . import codegen, scalar
 from .chain import Chain
 from .dynamics import spatial_inertia
 from .rotation import skew
 
-# Inlined single-use subexpressions nest at most this deep before being given a local name
-# (CPython's parser refuses more than 200 nested parentheses).
-_MAX_INLINE_DEPTH = 24
 # A joint axis must be a unit vector to this tolerance (Rodrigues assumes it).
 _AXIS_UNIT_TOL = 1e-9
 
 
 class FastDynamicsError(ValueError):
     """A chain that the fast dynamics cannot represent (e.g. a joint axis that is not unit)."""
-
-
-# ---------------------------------------------------------------------------------------------
-# Symbolic scalars: trace float arithmetic, fold known values, emit straight-line Python.
-# ---------------------------------------------------------------------------------------------
-
-def _is_num(x) -> bool:
-    return not isinstance(x, _Sym)
-
-
-class _Sym:
-    """A scalar unknown until run time; arithmetic on it records nodes in its tracer.
-
-    Only rewrites that are exact in IEEE round-to-nearest arithmetic are applied (for finite
-    values): ``x*0 = 0``, ``x*1 = x``, ``x+0 = x``, ``x/1 = x``, ``a + (-b) = a - b``,
-    ``(-a)*b = -(a*b)``, ``-(a-b) = b-a``, and the commutativity of ``+`` and ``*``.
-    """
-
-    __slots__ = ("tr", "uid", "op", "a", "b", "name")
-
-    def __init__(self, tr, uid, op, a=None, b=None, name=None):
-        self.tr, self.uid, self.op, self.a, self.b, self.name = tr, uid, op, a, b, name
-
-    def __add__(self, o):
-        return self.tr.add(self, o)
-
-    def __radd__(self, o):
-        return self.tr.add(o, self)
-
-    def __sub__(self, o):
-        return self.tr.sub(self, o)
-
-    def __rsub__(self, o):
-        return self.tr.sub(o, self)
-
-    def __mul__(self, o):
-        return self.tr.mul(self, o)
-
-    def __rmul__(self, o):
-        return self.tr.mul(o, self)
-
-    def __truediv__(self, o):
-        return self.tr.div(self, o)
-
-    def __rtruediv__(self, o):
-        return self.tr.div(o, self)
-
-    def __neg__(self):
-        return self.tr.neg(self)
-
-    def __pos__(self):
-        return self
-
-    def __bool__(self):
-        raise TypeError("a traced value has no truth value: the recursion must not branch on data")
-
-
-class _Tracer:
-    """Records the operations on :class:`_Sym` values and emits them as a Python function."""
-
-    def __init__(self):
-        self.nodes: list[_Sym] = []
-        self.memo: dict = {}
-
-    # -- inputs
-    def inputs(self, name: str, size: int) -> list:
-        out = []
-        for k in range(size):
-            s = _Sym(self, len(self.nodes), "in", name=f"{name}{k}")
-            self.nodes.append(s)
-            out.append(s)
-        return out
-
-    # -- node creation with common-subexpression sharing
-    @staticmethod
-    def _key(x):
-        return ("s", x.uid) if isinstance(x, _Sym) else ("c", repr(float(x)))
-
-    def _node(self, op, a, b=None, commutative=False):
-        ka, kb = self._key(a), (None if b is None else self._key(b))
-        if commutative and kb < ka:
-            a, b, ka, kb = b, a, kb, ka
-        key = (op, ka, kb)
-        hit = self.memo.get(key)
-        if hit is None:
-            hit = _Sym(self, len(self.nodes), op,
-                       a if isinstance(a, _Sym) else float(a),
-                       None if b is None else (b if isinstance(b, _Sym) else float(b)))
-            self.nodes.append(hit)
-            self.memo[key] = hit
-        return hit
-
-    # -- arithmetic with exact folding
-    def neg(self, a):
-        if _is_num(a):
-            return -a
-        if a.op == "neg":
-            return a.a
-        if a.op == "-":
-            return self.sub(a.b, a.a)
-        return self._node("neg", a)
-
-    def add(self, a, b):
-        if _is_num(a) and _is_num(b):
-            return a + b
-        if _is_num(a) and a == 0.0:
-            return b
-        if _is_num(b) and b == 0.0:
-            return a
-        if not _is_num(b) and b.op == "neg":
-            return self.sub(a, b.a)
-        if not _is_num(a) and a.op == "neg":
-            return self.sub(b, a.a)
-        return self._node("+", a, b, commutative=True)
-
-    def sub(self, a, b):
-        if _is_num(a) and _is_num(b):
-            return a - b
-        if _is_num(b) and b == 0.0:
-            return a
-        if _is_num(a) and a == 0.0:
-            return self.neg(b)
-        if not _is_num(b) and b.op == "neg":
-            return self.add(a, b.a)
-        if not _is_num(a) and a.op == "neg":
-            return self.neg(self.add(a.a, b))
-        return self._node("-", a, b)
-
-    def mul(self, a, b):
-        if _is_num(a) and _is_num(b):
-            return a * b
-        if _is_num(b):
-            a, b = b, a
-        if _is_num(a):
-            if a == 0.0:
-                return 0.0
-            if a == 1.0:
-                return b
-            if a == -1.0:
-                return self.neg(b)
-            if b.op == "neg":
-                return self.mul(-a, b.a)
-            return self._node("*", a, b, commutative=True)
-        if a.op == "neg" and b.op == "neg":
-            return self.mul(a.a, b.a)
-        if a.op == "neg":
-            return self.neg(self.mul(a.a, b))
-        if b.op == "neg":
-            return self.neg(self.mul(a, b.a))
-        return self._node("*", a, b, commutative=True)
-
-    def div(self, a, b):
-        if _is_num(a) and _is_num(b):
-            return a / b
-        if _is_num(b) and b == 1.0:
-            return a
-        if _is_num(a) and a == 0.0:
-            return 0.0
-        if not _is_num(a) and a.op == "neg":
-            return self.neg(self.div(a.a, b))
-        if not _is_num(b) and b.op == "neg":
-            return self.neg(self.div(a, b.a))
-        return self._node("/", a, b)
-
-    def call(self, fn: str, a):
-        return self._node(fn, a)
-
-    # -- emission
-    def emit(self, fname: str, args: list[tuple[str, list]], outputs: list, ret: str) -> str:
-        """Python source of ``def fname(args): ...; return outputs``.
-
-        ``args`` pairs each argument name with the input symbols it unpacks into; ``ret`` is
-        ``"list"`` (return a list of the outputs), ``"scalar"`` (one output) or ``"pack"``
-        (return ``_pack(*outputs)``, the outputs as packed doubles: ``_pack`` must be a
-        ``struct.Struct(f"{len(outputs)}d").pack`` in the function's globals).
-        """
-        uses: dict[int, int] = {}
-        stack = [o for o in outputs if isinstance(o, _Sym)]
-        seen = set()
-        while stack:
-            s = stack.pop()
-            if s.uid in seen:
-                continue
-            seen.add(s.uid)
-            for c in (s.a, s.b):
-                if isinstance(c, _Sym):
-                    uses[c.uid] = uses.get(c.uid, 0) + 1
-                    stack.append(c)
-        for o in outputs:
-            if isinstance(o, _Sym):
-                uses[o.uid] = uses.get(o.uid, 0) + 1
-
-        ref: dict[int, tuple[str, int]] = {}  # uid -> (expression or local name, nesting depth)
-
-        def operand(x):
-            if isinstance(x, _Sym):
-                return ref[x.uid]
-            return (repr(x) if x >= 0.0 else f"({x!r})"), 0
-
-        lines = [f"def {fname}({', '.join(a for a, _ in args)}):"]
-        for aname, syms in args:
-            if syms:
-                lines.append(f"    {', '.join(s.name for s in syms)}{',' if len(syms) == 1 else ''} = {aname}")
-        for s in sorted((self.nodes[u] for u in seen), key=lambda s: s.uid):
-            if s.op == "in":
-                ref[s.uid] = (s.name, 0)
-                continue
-            ea, da = operand(s.a)
-            if s.op == "neg":
-                expr, depth = f"(-{ea})", da + 1
-            elif s.op in ("sin", "cos"):
-                expr, depth = f"_{s.op}({ea})", da + 1
-            else:
-                eb, db = operand(s.b)
-                expr, depth = f"({ea} {s.op} {eb})", max(da, db) + 1
-            if uses.get(s.uid, 0) > 1 or depth > _MAX_INLINE_DEPTH:
-                name = f"t{s.uid}"
-                lines.append(f"    {name} = {expr}")
-                ref[s.uid] = (name, 0)
-            else:
-                ref[s.uid] = (expr, depth)
-        outs = [operand(o)[0] for o in outputs]
-        if ret == "scalar":
-            lines.append(f"    return {outs[0]}")
-        elif ret == "pack":
-            lines.append("    return _pack(" + ", ".join(outs) + ")")
-        else:
-            lines.append("    return [" + ", ".join(outs) + "]")
-        return "\n".join(lines) + "\n"
-
-
-def _sin(x):
-    return x.tr.call("sin", x) if isinstance(x, _Sym) else math.sin(x)
-
-
-def _cos(x):
-    return x.tr.call("cos", x) if isinstance(x, _Sym) else math.cos(x)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -355,8 +120,8 @@ def _rodrigues(axis_K, axis_K2, q):
     On the diagonal ``K^2_ii = a_i^2 - 1``: where ``a_i = 0`` the entry is ``cos q`` itself,
     where ``a_i = +-1`` it is 1 (the choice depends on the constants only).
     """
-    c = _cos(q)
-    s, t = _sin(q), 1.0 - c
+    c = scalar.cos(q)
+    s, t = scalar.sin(q), 1.0 - c
     R = [[s * axis_K[i][j] + t * axis_K2[i][j] for j in range(3)] for i in range(3)]
     for i in range(3):
         k2 = axis_K2[i][i]
@@ -472,6 +237,13 @@ class ChainConstants:
         the joint position in the parent frame and ``[offset]x``.
     tool : 3-list, [m]
         Tool point in frame n.
+    total_mass : float, [kg]
+        Of the whole system (payload included).
+
+    The numbers (everything but the axes) are the chain's *parameters*: :meth:`vector` flattens
+    them (with ``g``) into the constant vector of the generated kernels, :meth:`traced` gives a
+    copy whose numbers are symbols of a tracer, and :meth:`structure` what a kernel traced for
+    this chain depends on besides those numbers.
     """
 
     def __init__(self, chain: Chain):
@@ -507,6 +279,69 @@ class ChainConstants:
             self.offset.append([float(x) for x in r])
             self.offset_x.append(skew(r).tolist())
         self.tool = [float(x) for x in np.asarray(chain.tool, dtype=float)]
+        self.total_mass = float(chain.total_mass)
+
+    # -- the numbers as one vector: [inertia upper triangles per frame (21 each), mass per frame,
+    # moment per frame (3 each), offset per joint (3 each), tool (3), total_mass, g].
+    def vector(self, g: float) -> list:
+        """The chain's numbers and ``g`` as one flat list (the kernels' constant vector)."""
+        v = []
+        for I in self.inertia:
+            v += [I[i][j] for i in range(6) for j in range(i, 6)]
+        v += list(self.mass)
+        for h in self.moment:
+            v += list(h)
+        for r in self.offset:
+            v += list(r)
+        return v + list(self.tool) + [self.total_mass, g]
+
+    def _with_numbers(self, v):
+        """A copy with the numbers taken from ``v`` (the layout of :meth:`vector`), and g."""
+        n = self.n
+        out = object.__new__(ChainConstants)
+        out.n, out.axis, out.K, out.K2 = n, self.axis, self.K, self.K2
+        it = iter(v)
+        out.inertia = []
+        for _ in range(n + 1):
+            I = [[None] * 6 for _ in range(6)]
+            for i in range(6):
+                for j in range(i, 6):
+                    I[i][j] = next(it)
+            _mirror(I)
+            out.inertia.append(I)
+        out.mass = [next(it) for _ in range(n + 1)]
+        out.moment = [[next(it) for _ in range(3)] for _ in range(n + 1)]
+        out.offset = [[next(it) for _ in range(3)] for _ in range(n)]
+        # [r]x as skew() builds it: the zeros are numbers, the others r's entries or their negation.
+        out.offset_x = [[[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]] for r in out.offset]
+        out.tool = [next(it) for _ in range(3)]
+        out.total_mass = next(it)
+        g = next(it)
+        return out, g
+
+    def traced(self, tr, g: float, name: str = "chain"):
+        """These constants as the constant vector ``name`` of the tracer ``tr``.
+
+        Parameters
+        ----------
+        tr : uavarm_core.codegen.Tracer
+        g : float, [m/s2]
+        name : str
+            The constant argument of the kernels; bind it to :meth:`vector` of any chain of the
+            same :meth:`structure` (``lib.bind(kernel, chain=K.vector(g))``).
+
+        Returns
+        -------
+        (ChainConstants, g)
+            A copy whose numbers are symbols (zeros stay the number 0.0 and fold) and the
+            symbol of ``g``; the recursions of this module run on it unchanged.
+        """
+        return self._with_numbers(tr.constants(name, self.vector(g)))
+
+    def structure(self, g: float = 1.0) -> tuple:
+        """What a kernel traced for these constants assumes: n, the axes, the zero slots."""
+        return (self.n, tuple(tuple(a) for a in self.axis),
+                tuple(k for k, v in enumerate(self.vector(g)) if v == 0.0))
 
 
 def articulated_body_accel(K: ChainConstants, g: float, R, q, xi, tau, f_tool=None):
@@ -832,15 +667,90 @@ _S3 = (3,)
 _S33 = (3, 3)
 
 
-def _compile(src: str, fname: str, tag: str, n_out: int | None = None):
-    filename = f"<uavarm_core.fastdyn {tag}>"
-    # Registered so that tracebacks and inspect show the generated lines.
-    linecache.cache[filename] = (len(src), None, src.splitlines(True), filename)
-    ns = {"_sin": math.sin, "_cos": math.cos}
-    if n_out is not None:
-        ns["_pack"] = struct.Struct(f"={n_out}d").pack  # native order, as _F8
-    exec(compile(src, filename, "exec"), ns)
-    return ns[fname]
+def dynamics_kernels(K: ChainConstants, g: float) -> list:
+    """Trace the kernels of :class:`FastDynamics` for the structure of ``K``.
+
+    Every kernel takes the constant vector ``chain`` (:meth:`ChainConstants.vector`) and its
+    run-time inputs, named as the arguments of the :class:`FastDynamics` methods.
+
+    Returns
+    -------
+    list of uavarm_core.codegen.KernelSource
+    """
+    n, nv = K.n, K.n + 6
+    out = []
+
+    def tracer():
+        tr = codegen.Tracer()
+        Ks, gs = K.traced(tr, g)
+        return tr, Ks, gs
+
+    tr, Ks, gs = tracer()
+    R, q, xi, tau = tr.inputs("R", 9), tr.inputs("q", n), tr.inputs("xi", nv), tr.inputs("tau", nv)
+    c = [("chain", None)]
+    out.append(tr.kernel("accel_free", [("R", R), ("q", q), ("xi", xi), ("tau", tau)],
+                         articulated_body_accel(Ks, gs, R, q, xi, tau), c))
+    tr, Ks, gs = tracer()
+    R, q, xi, tau, F = (tr.inputs("R", 9), tr.inputs("q", n), tr.inputs("xi", nv),
+                        tr.inputs("tau", nv), tr.inputs("F", 3))
+    out.append(tr.kernel("accel_tool_force", [("R", R), ("q", q), ("xi", xi), ("tau", tau), ("F", F)],
+                         articulated_body_accel(Ks, gs, R, q, xi, tau, F), c))
+
+    tr, Ks, gs = tracer()
+    R, p, q, xi = tr.inputs("R", 9), tr.inputs("p", 3), tr.inputs("q", n), tr.inputs("xi", nv)
+    tk = tool_kinematics_rec(Ks, R, p, q, xi)
+    args = [("R", R), ("p", p), ("q", q), ("xi", xi)]
+    out.append(tr.kernel("tool_point_and_velocity", args, tk[:6], c))
+    out.append(tr.kernel("tool_kinematics", args, tk, c))
+    out.append(tr.kernel("tool_rotation", [("R", R), ("q", q)], tk[6:15], c))
+
+    tr, Ks, gs = tracer()
+    p, R, q, xi = tr.inputs("p", 3), tr.inputs("R", 9), tr.inputs("q", n), tr.inputs("xi", nv)
+    out.append(tr.kernel("energy", [("p", p), ("R", R), ("q", q), ("xi", xi)],
+                         [energy_rec(Ks, gs, p, R, q, xi)], c, ret="scalar"))
+
+    # Model terms for the controller (composite-rigid-body mass matrix, Newton-Euler bias
+    # forces, CoM, tool point, EE Jacobians).
+    tr, Ks, gs = tracer()
+    q = tr.inputs("q", n)
+    out.append(tr.kernel("mass_matrix", [("q", q)], mass_matrix_rec(Ks, q), c, ret="pack"))
+    tr, Ks, gs = tracer()
+    R, q, xi = tr.inputs("R", 9), tr.inputs("q", n), tr.inputs("xi", nv)
+    out.append(tr.kernel("nonlinear_effects", [("R", R), ("q", q), ("xi", xi)],
+                         bias_force_rec(Ks, gs, R, q, xi), c, ret="pack"))
+    tr, Ks, gs = tracer()
+    R, q = tr.inputs("R", 9), tr.inputs("q", n)
+    out.append(tr.kernel("gravity", [("R", R), ("q", q)],
+                         bias_force_rec(Ks, gs, R, q, [0.0] * nv), c, ret="pack"))
+    tr, Ks, gs = tracer()
+    q = tr.inputs("q", n)
+    com = com_body_rec(Ks, Ks.total_mass, q)
+    tool = tool_point_body_rec(Ks, q)
+    out.append(tr.kernel("com_body", [("q", q)], com, c, ret="pack"))
+    out.append(tr.kernel("tool_point_body", [("q", q)], tool, c, ret="pack"))
+    out.append(tr.kernel("com_and_tool_point_body", [("q", q)], com + tool, c, ret="pack"))
+    tr, Ks, gs = tracer()
+    R, p, q, xi = tr.inputs("R", 9), tr.inputs("p", 3), tr.inputs("q", n), tr.inputs("xi", nv)
+    out.append(tr.kernel("ee_terms", [("R", R), ("p", p), ("q", q), ("xi", xi)],
+                         ee_terms_rec(Ks, R, p, q, xi), c, ret="pack"))
+    return out
+
+
+# Kernel libraries by (chain structure, backend): a chain of a known structure is not traced
+# (nor compiled) again in this process, whatever its numbers.
+_LIBRARIES: dict = {}
+
+
+def dynamics_library(K: ChainConstants, g: float, backend: str | None = None):
+    """The :class:`uavarm_core.codegen.KernelLibrary` of :func:`dynamics_kernels` for the
+    structure of ``K`` (traced on first use, then cached in the process)."""
+    want = backend or codegen.backend_choice()
+    key = (K.structure(g), want)
+    lib = _LIBRARIES.get(key)
+    if lib is None:
+        lib = codegen.KernelLibrary(dynamics_kernels(K, g), tag=f"fastdyn-n{K.n}", backend=want)
+        _LIBRARIES[key] = lib
+    return lib
 
 
 class FastDynamics:
@@ -868,72 +778,34 @@ class FastDynamics:
     meaning; they also take numpy arrays, ``R`` flat or 3x3, converted to float lists first.
     """
 
-    def __init__(self, chain: Chain, g: float):
+    def __init__(self, chain: Chain, g: float, backend: str | None = None):
         self.chain = chain
         self.g = float(g)
         self.n, self.nv = chain.n, chain.nv
         self.constants = ChainConstants(chain)
-        self.sources: dict[str, str] = {}
-        K, n, nv, gf = self.constants, self.n, self.nv, self.g
-
-        tr = _Tracer()
-        R, q, xi, tau = tr.inputs("R", 9), tr.inputs("q", n), tr.inputs("x", nv), tr.inputs("u", nv)
-        out = articulated_body_accel(K, gf, R, q, xi, tau)
-        self._accel = self._build(tr, "accel_free", [("R", R), ("q", q), ("xi", xi), ("tau", tau)], out)
-        tr = _Tracer()
-        R, q, xi, tau, F = (tr.inputs("R", 9), tr.inputs("q", n), tr.inputs("x", nv),
-                            tr.inputs("u", nv), tr.inputs("F", 3))
-        out = articulated_body_accel(K, gf, R, q, xi, tau, F)
-        self._accel_f = self._build(
-            tr, "accel_tool_force", [("R", R), ("q", q), ("xi", xi), ("tau", tau), ("F", F)], out)
-
-        tr = _Tracer()
-        R, p, q, xi = tr.inputs("R", 9), tr.inputs("p", 3), tr.inputs("q", n), tr.inputs("x", nv)
-        out = tool_kinematics_rec(K, R, p, q, xi)
-        args = [("R", R), ("p", p), ("q", q), ("xi", xi)]
-        self._tool_pv = self._build(tr, "tool_point_and_velocity", args, out[:6])
-        self._tool_all = self._build(tr, "tool_kinematics", args, out)
-        self._tool_rot = self._build(tr, "tool_rotation", [("R", R), ("q", q)], out[6:15])
-
-        tr = _Tracer()
-        p, R, q, xi = tr.inputs("p", 3), tr.inputs("R", 9), tr.inputs("q", n), tr.inputs("x", nv)
-        out = energy_rec(K, gf, p, R, q, xi)
-        self._energy = self._build(tr, "energy", [("p", p), ("R", R), ("q", q), ("xi", xi)],
-                                   [out], ret="scalar")
-
-        # Model terms for the controller (composite-rigid-body mass matrix, Newton-Euler bias
-        # forces, CoM, tool point, EE Jacobians).
-        tr = _Tracer()
-        q = tr.inputs("q", n)
-        self._mass = self._build(tr, "mass_matrix", [("q", q)], mass_matrix_rec(K, q), ret="pack")
-        tr = _Tracer()
-        R, q, xi = tr.inputs("R", 9), tr.inputs("q", n), tr.inputs("x", nv)
-        self._nle = self._build(tr, "nonlinear_effects", [("R", R), ("q", q), ("xi", xi)],
-                                bias_force_rec(K, gf, R, q, xi), ret="pack")
-        tr = _Tracer()
-        R, q = tr.inputs("R", 9), tr.inputs("q", n)
-        self._gravity = self._build(tr, "gravity", [("R", R), ("q", q)],
-                                    bias_force_rec(K, gf, R, q, [0.0] * nv), ret="pack")
-        tr = _Tracer()
-        q = tr.inputs("q", n)
-        com = com_body_rec(K, float(chain.total_mass), q)
-        tool = tool_point_body_rec(K, q)
-        self._com = self._build(tr, "com_body", [("q", q)], com, ret="pack")
-        self._tool_b = self._build(tr, "tool_point_body", [("q", q)], tool, ret="pack")
-        self._com_tool = self._build(tr, "com_and_tool_point_body", [("q", q)], com + tool, ret="pack")
-        tr = _Tracer()
-        R, p, q, xi = tr.inputs("R", 9), tr.inputs("p", 3), tr.inputs("q", n), tr.inputs("x", nv)
-        self._ee = self._build(tr, "ee_terms", [("R", R), ("p", p), ("q", q), ("xi", xi)],
-                               ee_terms_rec(K, R, p, q, xi), ret="pack")
+        self.library = dynamics_library(self.constants, self.g, backend)
+        self.backend = self.library.backend
+        self.sources = {k: s.python for k, s in self.library.sources.items()}
+        self.c_sources = {k: s.c for k, s in self.library.sources.items()}
+        vec = self.constants.vector(self.g)
+        bind = self.library.bind
+        self._accel = bind("accel_free", chain=vec)
+        self._accel_f = bind("accel_tool_force", chain=vec)
+        self._tool_pv = bind("tool_point_and_velocity", chain=vec)
+        self._tool_all = bind("tool_kinematics", chain=vec)
+        self._tool_rot = bind("tool_rotation", chain=vec)
+        self._energy = bind("energy", chain=vec)
+        self._mass = bind("mass_matrix", chain=vec)
+        self._nle = bind("nonlinear_effects", chain=vec)
+        self._gravity = bind("gravity", chain=vec)
+        self._com = bind("com_body", chain=vec)
+        self._tool_b = bind("tool_point_body", chain=vec)
+        self._com_tool = bind("com_and_tool_point_body", chain=vec)
+        self._ee = bind("ee_terms", chain=vec)
+        n, nv = self.n, self.nv
         # Shapes and byte offsets of the arrays made from the packed outputs.
         self._shape_M, self._shape_h, self._shape_J = (nv, nv), (nv,), (3, n)
         self._ee_offsets = tuple(8 * (24 + 3 * n * k) for k in (1, 2, 3))
-
-    def _build(self, tr: _Tracer, fname: str, args, outputs, ret: str = "list"):
-        src = tr.emit(fname, args, outputs, ret)
-        self.sources[fname] = src
-        return _compile(src, fname, f"{fname} n={self.n} id={id(self):x}",
-                        len(outputs) if ret == "pack" else None)
 
     def accel(self, R, q, xi, tau, f_tool_world=(0.0, 0.0, 0.0)):
         """``dxi/dt`` as a list of nv floats (the Articulated-Body Algorithm).

@@ -1,0 +1,903 @@
+"""Trace scalar code into straight-line kernels, emitted as Python and as C.
+
+How to use it (the API other modules build on)::
+
+    from uavarm_core import codegen, scalar
+
+    def law(x, k):                      # plain code on scalars: +, -, *, /, the functions of
+        n = scalar.sqrt(x[0] * x[0] + x[1] * x[1])          # uavarm_core.scalar, comparisons
+        return [x[0] / scalar.select(n > k[0], n, 1.0), n]  # and scalar.select, no ``if``
+
+    tr = codegen.Tracer()
+    x = tr.inputs("x", 2)               # run-time inputs: a list of traced scalars
+    k = tr.constants("k", [1e-9])       # run-time constants (parameters): symbols for the
+                                        # nonzero values, a folded 0.0 for the zero ones
+    src = tr.kernel("law", [("x", x)], law(x, k), constants=[("k", k)])
+    lib = codegen.KernelLibrary([src], tag="example")   # C if a compiler is found, else Python
+    f = lib.bind("law", k=[1e-9])       # constants are bound once; f(x) -> list of floats
+    f([3.0, 4.0])                       # [0.6, 5.0]
+
+* :class:`Tracer` records the operations on its :class:`Sym` values (a subclass of
+  :class:`uavarm_core.scalar.Traced`, so every function of :mod:`.scalar` traces).
+  :meth:`Tracer.inputs` declares a run-time input vector, :meth:`Tracer.constants` a constant
+  vector whose zeros are folded (the kernel records which slots it folded: binding a nonzero
+  value there raises :class:`StructureError`, and the caller traces again for the new
+  structure). :meth:`Tracer.kernel` gives a :class:`KernelSource` with the Python and the C
+  text; ``ret`` chooses what the kernel returns: ``"list"`` of floats, ``"scalar"``, or
+  ``"pack"`` (the outputs as native-order packed doubles, for a numpy array without a per-element
+  conversion).
+* :class:`KernelLibrary` holds kernel sources; :meth:`KernelLibrary.bind` returns a callable
+  with the constants bound. The C backend puts all kernels of a library in one shared object
+  (``cc -O2 -fPIC -shared -ffp-contract=off``, never fast-math), cached under
+  :func:`cache_dir` by the hash of its source, and calls them through ctypes with the argument
+  buffers allocated once per bound kernel. Without a compiler, or with the environment variable
+  ``UAVARM_KERNELS=python``, the generated Python runs instead (``UAVARM_KERNELS=c`` makes a
+  failing compiler an error). :func:`write_bundle` / :func:`load_bundle` save a library with its
+  compiled object in a folder (the FMU build ships them so that instantiation neither traces
+  nor compiles).
+
+What it promises. Only rewrites that are exact in IEEE round-to-nearest arithmetic are applied
+(for finite values): ``x*0 = 0``, ``x*1 = x``, ``x+0 = x``, ``x/1 = x``, ``a + (-b) = a - b``,
+``(-a)*b = -(a*b)``, ``-(a-b) = b-a``, the commutativity of ``+`` and ``*`` and the sharing of
+common subexpressions. So a kernel performs the float operations of the traced code on floats,
+in the same order, minus those whose result is known: bit for bit the plain-float run (up to
+the sign of a zero). The C is the same expression graph, one operation per statement, compiled
+without contraction of multiply-adds, and ``<math.h>`` functions where :mod:`math` calls the
+same C library: the C kernel equals the Python kernel bit for bit (``tests/test_codegen.py``).
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import json
+import linecache
+import math
+import os
+import shutil
+import struct
+import subprocess
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import scalar
+
+__all__ = [
+    "C_FLAGS", "CodegenError", "KernelLibrary", "KernelSource", "StructureError", "Sym", "Tracer",
+    "backend_choice", "cache_dir", "find_compiler", "load_bundle", "write_bundle",
+]
+
+# Inlined single-use subexpressions nest at most this deep in the Python text before being
+# given a local name (CPython's parser refuses more than 200 nested parentheses).
+_MAX_INLINE_DEPTH = 24
+# -ffp-contract=off: without it the compiler fuses a*b + c into one rounding and the bits change.
+C_FLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
+# Bumped when the emitted text or the calling convention changes (part of the cache key).
+FORMAT = 1
+
+_UNARY = ("sqrt", "sin", "cos", "tan", "asin", "exp", "fabs")
+_BINARY = ("atan2", "remainder")
+_COMPARE = ("<", "<=", ">", ">=")
+_MATH = {name: getattr(math, name) for name in _UNARY + _BINARY}
+
+
+class CodegenError(RuntimeError):
+    """A kernel could not be traced, emitted, compiled or loaded; the message says which."""
+
+
+class StructureError(ValueError):
+    """Constants bound to a kernel have a nonzero value in a slot the kernel folded to zero
+    (or the wrong length): the kernel was traced for another structure; trace again."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Traced scalars.
+# ---------------------------------------------------------------------------------------------
+
+def _is_num(x) -> bool:
+    return not isinstance(x, Sym)
+
+
+class Sym(scalar.Traced):
+    """A scalar unknown until run time; operations on it record nodes in its :class:`Tracer`.
+
+    ``op`` is ``"in"`` (an input or constant slot, ``name`` its local name), an arithmetic
+    operator, a function of :mod:`uavarm_core.scalar`, a comparison (a condition) or
+    ``"select"``; ``args`` are its operands (:class:`Sym` or float).
+    """
+
+    __slots__ = ("tr", "uid", "op", "args", "name")
+
+    def __init__(self, tr, uid, op, args=(), name=None):
+        self.tr, self.uid, self.op, self.args, self.name = tr, uid, op, args, name
+
+    # the first and second operands, as the folding rules read them
+    @property
+    def a(self):
+        return self.args[0]
+
+    @property
+    def b(self):
+        return self.args[1]
+
+    @property
+    def is_condition(self) -> bool:
+        return self.op in _COMPARE
+
+    def __add__(self, o):
+        return self.tr.add(self, o)
+
+    def __radd__(self, o):
+        return self.tr.add(o, self)
+
+    def __sub__(self, o):
+        return self.tr.sub(self, o)
+
+    def __rsub__(self, o):
+        return self.tr.sub(o, self)
+
+    def __mul__(self, o):
+        return self.tr.mul(self, o)
+
+    def __rmul__(self, o):
+        return self.tr.mul(o, self)
+
+    def __truediv__(self, o):
+        return self.tr.div(self, o)
+
+    def __rtruediv__(self, o):
+        return self.tr.div(o, self)
+
+    def __neg__(self):
+        return self.tr.neg(self)
+
+    def __pos__(self):
+        return self
+
+    def __lt__(self, o):
+        return self.tr.compare("<", self, o)
+
+    def __le__(self, o):
+        return self.tr.compare("<=", self, o)
+
+    def __gt__(self, o):
+        return self.tr.compare(">", self, o)
+
+    def __ge__(self, o):
+        return self.tr.compare(">=", self, o)
+
+    __hash__ = None  # == is not overloaded, but a Sym is no dictionary key either
+
+    def call(self, fn: str, *args, _binary: bool = False):
+        if _binary:
+            return self.tr.call(fn, *args)
+        return self.tr.call(fn, self)
+
+    def select(self, a, b):
+        return self.tr.select(self, a, b)
+
+    def __bool__(self):
+        raise TypeError("a traced value has no truth value: write the choice as "
+                        "scalar.select(cond, a, b), the code must not branch on data")
+
+    def __float__(self):
+        raise TypeError("a traced value has no float value before run time")
+
+    def __repr__(self):
+        return f"Sym({self.op}, uid={self.uid})"
+
+
+class Tracer:
+    """Records the operations on :class:`Sym` values and emits them as kernels."""
+
+    def __init__(self):
+        self.nodes: list[Sym] = []
+        self.memo: dict = {}
+        self._slots: dict[str, tuple[str, int, tuple]] = {}  # arg -> (kind, size, folded)
+
+    # -- declarations
+    def inputs(self, name: str, size: int) -> list:
+        """``size`` traced scalars, the run-time input vector ``name`` (locals ``name0``...)."""
+        self._declare(name, "input", size, ())
+        return [self._leaf(f"{name}{k}") for k in range(size)]
+
+    def constants(self, name: str, values) -> list:
+        """The constant vector ``name``: a traced scalar for each nonzero value, ``0.0`` (folded
+        away) for each zero. The folded slots are recorded: the kernel then serves any values
+        with zeros there (:meth:`KernelLibrary.bind` checks)."""
+        values = [float(v) for v in values]
+        for v in values:
+            if not math.isfinite(v):
+                raise CodegenError(f"constant vector {name!r} holds a non-finite value {v!r}")
+        folded = tuple(k for k, v in enumerate(values) if v == 0.0)
+        self._declare(name, "constant", len(values), folded)
+        return [0.0 if v == 0.0 else self._leaf(f"{name}{k}") for k, v in enumerate(values)]
+
+    def _declare(self, name, kind, size, folded):
+        # Locals are the name plus a slot number, temporaries t<number>: keep them apart.
+        if not name.isidentifier() or name[0] == "_" or name[-1].isdigit() or name in ("t", "out"):
+            raise CodegenError(f"argument name {name!r}: an identifier that does not start with "
+                               f"'_', does not end in a digit and is not 't' or 'out'")
+        if name in self._slots:
+            raise CodegenError(f"argument {name!r} declared twice")
+        self._slots[name] = (kind, size, folded)
+
+    def _leaf(self, name):
+        s = Sym(self, len(self.nodes), "in", (), name)
+        self.nodes.append(s)
+        return s
+
+    # -- node creation with common-subexpression sharing
+    @staticmethod
+    def _key(x):
+        if isinstance(x, Sym):
+            return ("s", x.uid)
+        return ("c", float(x).hex())
+
+    def _node(self, op, args, commutative=False):
+        keys = tuple(self._key(a) for a in args)
+        if commutative and keys[1] < keys[0]:
+            args, keys = (args[1], args[0]), (keys[1], keys[0])
+        key = (op, keys)
+        hit = self.memo.get(key)
+        if hit is None:
+            hit = Sym(self, len(self.nodes), op,
+                      tuple(a if isinstance(a, Sym) else float(a) for a in args))
+            self.nodes.append(hit)
+            self.memo[key] = hit
+        return hit
+
+    @staticmethod
+    def _check_operand(x):
+        if isinstance(x, Sym):
+            if x.is_condition:
+                raise CodegenError("a condition is not a number: use it in scalar.select")
+            return
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            try:
+                float(x)
+            except (TypeError, ValueError):
+                raise CodegenError(f"cannot trace an operation on {type(x).__name__}") from None
+
+    # -- arithmetic with exact folding
+    def neg(self, a):
+        if _is_num(a):
+            return -a
+        if a.op == "neg":
+            return a.a
+        if a.op == "-":
+            return self.sub(a.b, a.a)
+        return self._node("neg", (a,))
+
+    def add(self, a, b):
+        self._check_operand(a), self._check_operand(b)
+        if _is_num(a) and _is_num(b):
+            return a + b
+        if _is_num(a) and a == 0.0:
+            return b
+        if _is_num(b) and b == 0.0:
+            return a
+        if not _is_num(b) and b.op == "neg":
+            return self.sub(a, b.a)
+        if not _is_num(a) and a.op == "neg":
+            return self.sub(b, a.a)
+        return self._node("+", (a, b), commutative=True)
+
+    def sub(self, a, b):
+        self._check_operand(a), self._check_operand(b)
+        if _is_num(a) and _is_num(b):
+            return a - b
+        if _is_num(b) and b == 0.0:
+            return a
+        if _is_num(a) and a == 0.0:
+            return self.neg(b)
+        if not _is_num(b) and b.op == "neg":
+            return self.add(a, b.a)
+        if not _is_num(a) and a.op == "neg":
+            return self.neg(self.add(a.a, b))
+        return self._node("-", (a, b))
+
+    def mul(self, a, b):
+        self._check_operand(a), self._check_operand(b)
+        if _is_num(a) and _is_num(b):
+            return a * b
+        if _is_num(b):
+            a, b = b, a
+        if _is_num(a):
+            if a == 0.0:
+                return 0.0
+            if a == 1.0:
+                return b
+            if a == -1.0:
+                return self.neg(b)
+            if b.op == "neg":
+                return self.mul(-a, b.a)
+            return self._node("*", (a, b), commutative=True)
+        if a.op == "neg" and b.op == "neg":
+            return self.mul(a.a, b.a)
+        if a.op == "neg":
+            return self.neg(self.mul(a.a, b))
+        if b.op == "neg":
+            return self.neg(self.mul(a, b.a))
+        return self._node("*", (a, b), commutative=True)
+
+    def div(self, a, b):
+        self._check_operand(a), self._check_operand(b)
+        if _is_num(a) and _is_num(b):
+            return a / b
+        if _is_num(b) and b == 1.0:
+            return a
+        if _is_num(a) and a == 0.0:
+            return 0.0
+        if not _is_num(a) and a.op == "neg":
+            return self.neg(self.div(a.a, b))
+        if not _is_num(b) and b.op == "neg":
+            return self.neg(self.div(a, b.a))
+        return self._node("/", (a, b))
+
+    def call(self, fn: str, *args):
+        """A function of :mod:`uavarm_core.scalar` (folded when every argument is a number)."""
+        want = 1 if fn in _UNARY else 2 if fn in _BINARY else None
+        if want is None:
+            raise CodegenError(f"unknown scalar function {fn!r}; known: {', '.join(_UNARY + _BINARY)}")
+        if len(args) != want:
+            raise CodegenError(f"{fn} takes {want} argument(s), got {len(args)}")
+        for a in args:
+            self._check_operand(a)
+        if all(_is_num(a) for a in args):
+            return _MATH[fn](*args)
+        return self._node(fn, args)
+
+    def compare(self, op: str, a, b):
+        """``a op b`` as a traced condition (a bool when both are numbers)."""
+        self._check_operand(a), self._check_operand(b)
+        if _is_num(a) and _is_num(b):
+            return {"<": a < b, "<=": a <= b, ">": a > b, ">=": a >= b}[op]
+        return self._node(op, (a, b))
+
+    def select(self, cond, a, b):
+        """``a`` where ``cond`` holds, else ``b`` (both computed)."""
+        self._check_operand(a), self._check_operand(b)
+        if not isinstance(cond, Sym):
+            return a if cond else b
+        if not cond.is_condition:
+            raise CodegenError("scalar.select needs a comparison of traced values as condition")
+        if self._key(a) == self._key(b):
+            return a
+        return self._node("select", (cond, a, b))
+
+    # -- emission
+    def kernel(self, name: str, inputs, outputs, constants=(), ret: str = "list") -> "KernelSource":
+        """The kernel ``name(inputs...) -> outputs`` with ``constants`` bound at run time.
+
+        Parameters
+        ----------
+        name : str
+            A C and Python identifier, unique within a :class:`KernelLibrary`.
+        inputs, constants : sequence of (str, list)
+            Argument names declared with :meth:`inputs` / :meth:`constants` and their symbols,
+            in call order.
+        outputs : sequence of traced scalars or floats
+        ret : {"list", "scalar", "pack"}
+
+        Returns
+        -------
+        KernelSource
+        """
+        if not name.isidentifier() or name.startswith("_"):
+            raise CodegenError(f"kernel name {name!r} must be an identifier not starting with '_'")
+        if ret not in ("list", "scalar", "pack"):
+            raise CodegenError(f"ret must be 'list', 'scalar' or 'pack', not {ret!r}")
+        outputs = list(outputs)
+        if ret == "scalar" and len(outputs) != 1:
+            raise CodegenError(f"kernel {name}: ret='scalar' needs one output, got {len(outputs)}")
+        for o in outputs:
+            self._check_operand(o)
+        sig_in, sig_c = [], []
+        for arglist, kind, sig in ((inputs, "input", sig_in), (constants, "constant", sig_c)):
+            for aname, syms in arglist:
+                decl = self._slots.get(aname)
+                if decl is None or decl[0] != kind:
+                    raise CodegenError(f"kernel {name}: {aname!r} was not declared as {kind} "
+                                       f"of this tracer")
+                sig.append((aname, decl[1]))
+        folded = {a: list(self._slots[a][2]) for a, _ in constants}
+        live = self._live(outputs)
+        py = self._emit_python(name, sig_in, sig_c, outputs, ret, live)
+        c = self._emit_c(name, sig_in, sig_c, outputs, live)
+        return KernelSource(name=name, inputs=tuple(sig_in), constants=tuple(sig_c),
+                            n_out=len(outputs), ret=ret, python=py, c=c, folded=folded)
+
+    def _live(self, outputs):
+        """uid -> number of uses, for the nodes the outputs depend on."""
+        uses: dict[int, int] = {}
+        stack = [o for o in outputs if isinstance(o, Sym)]
+        for o in stack:
+            uses[o.uid] = uses.get(o.uid, 0) + 1
+        seen = set()
+        while stack:
+            s = stack.pop()
+            if s.uid in seen:
+                continue
+            seen.add(s.uid)
+            for c in s.args:
+                if isinstance(c, Sym):
+                    uses[c.uid] = uses.get(c.uid, 0) + 1
+                    stack.append(c)
+        return uses
+
+    def _ordered(self, live):
+        return [self.nodes[u] for u in sorted(live)]
+
+    def _emit_python(self, name, sig_in, sig_c, outputs, ret, live) -> str:
+        ref: dict[int, tuple[str, int]] = {}  # uid -> (expression or local name, nesting depth)
+
+        def operand(x):
+            if isinstance(x, Sym):
+                return ref[x.uid]
+            return _py_literal(x), 0
+
+        indent = "    " * (2 if sig_c else 1)
+        lines = []
+        if sig_c:
+            lines.append(f"def _make_{name}({', '.join(a for a, _ in sig_c)}):")
+            for aname, size in sig_c:
+                lines.append(f"    {_unpack_names(aname, size)} = {aname}")
+        lines.append(f"{indent[4:]}def {name}({', '.join(a for a, _ in sig_in)}):")
+        for aname, size in sig_in:
+            lines.append(f"{indent}{_unpack_names(aname, size)} = {aname}")
+        for s in self._ordered(live):
+            if s.op == "in":
+                ref[s.uid] = (s.name, 0)
+                continue
+            ops = [operand(x) for x in s.args]
+            depth = max(d for _, d in ops) + 1
+            e = [x for x, _ in ops]
+            if s.op == "neg":
+                expr = f"(-{e[0]})"
+            elif s.op in _MATH:
+                expr = f"_{s.op}({', '.join(e)})"
+            elif s.op == "select":
+                expr = f"({e[1]} if {e[0]} else {e[2]})"
+            else:
+                expr = f"({e[0]} {s.op} {e[1]})"
+            if live.get(s.uid, 0) > 1 or depth > _MAX_INLINE_DEPTH:
+                local = f"t{s.uid}"
+                lines.append(f"{indent}{local} = {expr}")
+                ref[s.uid] = (local, 0)
+            else:
+                ref[s.uid] = (expr, depth)
+        outs = [operand(o)[0] for o in outputs]
+        if ret == "scalar":
+            lines.append(f"{indent}return {outs[0]}")
+        elif ret == "pack":
+            lines.append(f"{indent}return _pack{len(outs)}(" + ", ".join(outs) + ")")
+        else:
+            lines.append(f"{indent}return [" + ", ".join(outs) + "]")
+        if sig_c:
+            lines.append(f"    return {name}")
+        return "\n".join(lines) + "\n"
+
+    def _emit_c(self, name, sig_in, sig_c, outputs, live) -> str:
+        params = [f"const double *restrict {a}" for a, _ in sig_in + sig_c] + ["double *restrict out"]
+        lines = [f"void {name}({', '.join(params)})", "{"]
+        ref: dict[int, str] = {}
+
+        def operand(x):
+            return ref[x.uid] if isinstance(x, Sym) else _c_literal(x)
+
+        for s in self._ordered(live):
+            if s.op == "in":
+                arg, idx = _split_slot(s.name)
+                ref[s.uid] = f"{arg}[{idx}]"
+                continue
+            e = [operand(x) for x in s.args]
+            if s.op == "neg":
+                expr = f"-{e[0]}"
+            elif s.op in _MATH:
+                expr = f"{s.op}({', '.join(e)})"
+            elif s.op == "select":
+                expr = f"{e[0]} ? {e[1]} : {e[2]}"
+            else:
+                expr = f"{e[0]} {s.op} {e[1]}"
+            ctype = "int" if s.is_condition else "double"
+            lines.append(f"    const {ctype} t{s.uid} = {expr};")
+            ref[s.uid] = f"t{s.uid}"
+        for k, o in enumerate(outputs):
+            lines.append(f"    out[{k}] = {operand(o)};")
+        lines.append("}")
+        return "\n".join(lines) + "\n"
+
+
+def _unpack_names(aname, size):
+    names = [f"{aname}{k}" for k in range(size)]
+    if not names:
+        return "_"
+    return ", ".join(names) + ("," if size == 1 else "")
+
+
+def _split_slot(local: str):
+    i = len(local)
+    while local[i - 1].isdigit():
+        i -= 1
+    return local[:i], int(local[i:])
+
+
+def _py_literal(x: float) -> str:
+    x = float(x)
+    if not math.isfinite(x):
+        raise CodegenError(f"cannot emit the non-finite constant {x!r}")
+    return repr(x) if not math.copysign(1.0, x) < 0.0 else f"({x!r})"
+
+
+def _c_literal(x: float) -> str:
+    x = float(x)
+    if not math.isfinite(x):
+        raise CodegenError(f"cannot emit the non-finite constant {x!r}")
+    # Hexadecimal: the exact double, whatever the C library's decimal parsing.
+    return x.hex() if not math.copysign(1.0, x) < 0.0 else f"(-{(-x).hex()})"
+
+
+# ---------------------------------------------------------------------------------------------
+# Kernel sources and libraries.
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class KernelSource:
+    """One traced kernel: its signature and its Python and C text.
+
+    Attributes
+    ----------
+    name : str
+    inputs, constants : tuple of (str, int)
+        Argument names and lengths, in call order (constants are bound once).
+    n_out : int
+    ret : {"list", "scalar", "pack"}
+    python, c : str
+        The generated functions (``_make_<name>(constants...)`` returns the Python kernel when
+        there are constants).
+    folded : dict of str to list of int
+        Per constant vector, the slots traced as zero.
+    """
+
+    name: str
+    inputs: tuple
+    constants: tuple
+    n_out: int
+    ret: str
+    python: str
+    c: str
+    folded: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {"name": self.name, "inputs": [list(a) for a in self.inputs],
+                "constants": [list(a) for a in self.constants], "n_out": self.n_out,
+                "ret": self.ret, "python": self.python, "c": self.c, "folded": self.folded}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "KernelSource":
+        return cls(name=d["name"], inputs=tuple((a, int(n)) for a, n in d["inputs"]),
+                   constants=tuple((a, int(n)) for a, n in d["constants"]), n_out=int(d["n_out"]),
+                   ret=d["ret"], python=d["python"], c=d["c"],
+                   folded={k: [int(i) for i in v] for k, v in d["folded"].items()})
+
+    def check_constants(self, values: dict) -> dict:
+        """The constant vectors as lists of floats, checked against the traced structure.
+
+        Raises
+        ------
+        StructureError
+            A vector is missing, has the wrong length, or is nonzero where the kernel folded a zero.
+        """
+        out = {}
+        for aname, size in self.constants:
+            if aname not in values:
+                raise StructureError(f"kernel {self.name}: constant vector {aname!r} not given")
+            v = [float(x) for x in values[aname]]
+            if len(v) != size:
+                raise StructureError(f"kernel {self.name}: constant vector {aname!r} has "
+                                     f"{len(v)} values, the kernel was traced for {size}")
+            bad = [i for i in self.folded.get(aname, ()) if v[i] != 0.0]
+            if bad:
+                raise StructureError(
+                    f"kernel {self.name}: constant {aname}[{bad[0]}] = {v[bad[0]]!r} is nonzero "
+                    f"where the kernel was traced for a zero ({len(bad)} such slot(s)); trace the "
+                    f"kernel again for this structure")
+            out[aname] = v
+        return out
+
+
+def cache_dir() -> Path:
+    """Where compiled kernels are kept: ``$UAVARM_CACHE``, else ``$XDG_CACHE_HOME/uavarm`` or
+    ``~/.cache/uavarm`` (``%LOCALAPPDATA%\\uavarm`` on Windows), subfolder ``kernels``."""
+    root = os.environ.get("UAVARM_CACHE")
+    if root:
+        return Path(root) / "kernels"
+    if sys.platform == "win32":
+        base = os.environ.get("LOCALAPPDATA") or str(Path.home() / "AppData" / "Local")
+    else:
+        base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "uavarm" / "kernels"
+
+
+def backend_choice() -> str:
+    """``UAVARM_KERNELS``: ``"auto"`` (default: C if possible), ``"c"`` or ``"python"``."""
+    v = os.environ.get("UAVARM_KERNELS", "auto").strip().lower() or "auto"
+    if v not in ("auto", "c", "python"):
+        raise CodegenError(f"UAVARM_KERNELS={v!r}: expected 'auto', 'c' or 'python'")
+    return v
+
+
+def find_compiler():
+    """The C compiler command (``$CC``, else ``cc``, ``gcc`` or ``clang`` on the path), or None."""
+    cc = os.environ.get("CC")
+    if cc:
+        return cc.split()
+    for name in ("cc", "gcc", "clang"):
+        path = shutil.which(name)
+        if path:
+            return [path]
+    return None
+
+
+def _so_suffix():
+    return ".dll" if sys.platform == "win32" else ".dylib" if sys.platform == "darwin" else ".so"
+
+
+def _library_c(sources) -> str:
+    body = "\n".join(s.c for s in sources)
+    return (f"/* Generated by uavarm_core.codegen (format {FORMAT}); do not edit. */\n"
+            "#include <math.h>\n\n" + body)
+
+
+def _c_hash(c_text: str) -> str:
+    h = hashlib.sha256()
+    h.update(c_text.encode("utf-8") + b"\0" + " ".join(C_FLAGS).encode("utf-8"))
+    return h.hexdigest()[:24]
+
+
+def compile_shared(c_text: str, target: Path, compiler=None) -> Path:
+    """Compile ``c_text`` into the shared object ``target`` (written atomically).
+
+    Raises
+    ------
+    CodegenError
+        No compiler, or the compiler failed (its output in the message).
+    """
+    cc = compiler or find_compiler()
+    if cc is None:
+        raise CodegenError("no C compiler found (set CC, or install cc/gcc/clang)")
+    target = Path(target)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="uavarm_cc_", dir=target.parent) as tmp:
+        src = Path(tmp) / "kernels.c"
+        src.write_text(c_text, encoding="utf-8")
+        obj = Path(tmp) / ("k" + _so_suffix())
+        cmd = [*cc, *C_FLAGS, "-o", str(obj), str(src), "-lm"]
+        try:
+            res = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+        except (OSError, subprocess.TimeoutExpired) as exc:
+            raise CodegenError(f"C compiler {cc[0]} could not run: {exc}") from exc
+        if res.returncode != 0:
+            raise CodegenError(f"C compiler failed ({' '.join(cmd[:-3])} ...):\n{res.stderr[-2000:]}")
+        os.replace(obj, target)
+    return target
+
+
+_CDLLS: dict[str, ctypes.CDLL] = {}
+
+
+class KernelLibrary:
+    """Kernel sources with a backend: one compiled C object, or the generated Python.
+
+    Parameters
+    ----------
+    sources : sequence of KernelSource
+    tag : str
+        Names the cached object file (``<tag>-<hash>.so``), for people looking at the cache.
+    backend : {"auto", "c", "python"}, optional
+        Default :func:`backend_choice` (the ``UAVARM_KERNELS`` environment variable). ``"auto"``
+        falls back to Python when no C object can be had.
+    prebuilt : path, optional
+        A shared object compiled from these sources (:func:`write_bundle`); used when it exists
+        and no compiler is needed then.
+    compile : bool
+        Whether a missing object may be compiled (into :func:`cache_dir`).
+
+    Attributes
+    ----------
+    backend : str
+        ``"c"`` or ``"python"``: what :meth:`bind` gives.
+    reason : str
+        Why the Python backend was chosen (empty for C).
+    """
+
+    def __init__(self, sources, tag: str = "kernels", backend: str | None = None,
+                 prebuilt=None, compile: bool = True):
+        self.sources = {s.name: s for s in sources}
+        if len(self.sources) != len(list(sources)):
+            raise CodegenError(f"library {tag}: two kernels with one name")
+        self.tag = tag
+        self.c_text = _library_c(self.sources.values())
+        self.c_hash = _c_hash(self.c_text)
+        self._py_ns = None
+        self._cdll = None
+        self.reason = ""
+        want = backend or backend_choice()
+        if want not in ("auto", "c", "python"):
+            raise CodegenError(f"backend {want!r}: expected 'auto', 'c' or 'python'")
+        if want == "python":
+            self.backend, self.reason = "python", "Python kernels requested"
+            return
+        try:
+            self._cdll = self._load_c(prebuilt, compile)
+            self.backend = "c"
+        except CodegenError as exc:
+            if want == "c":
+                raise
+            self.backend, self.reason = "python", str(exc)
+
+    def _load_c(self, prebuilt, may_compile):
+        path = None
+        if prebuilt is not None and Path(prebuilt).is_file():
+            path = Path(prebuilt)
+        else:
+            path = cache_dir() / f"{self.tag}-{self.c_hash}{_so_suffix()}"
+            if not path.is_file():
+                if not may_compile:
+                    raise CodegenError(f"library {self.tag}: no compiled object and compiling is off")
+                compile_shared(self.c_text, path)
+        key = str(path.resolve())
+        lib = _CDLLS.get(key)
+        if lib is None:
+            try:
+                lib = ctypes.CDLL(key)
+            except OSError as exc:
+                raise CodegenError(f"cannot load {path}: {exc}") from exc
+            _CDLLS[key] = lib
+        return lib
+
+    def python_namespace(self) -> dict:
+        """The executed generated Python of all kernels (compiled on first use)."""
+        if self._py_ns is None:
+            text = "\n\n".join(s.python for s in self.sources.values())
+            filename = f"<uavarm_core.codegen {self.tag} {self.c_hash}>"
+            # Registered so that tracebacks and inspect show the generated lines.
+            linecache.cache[filename] = (len(text), None, text.splitlines(True), filename)
+            ns = {f"_{k}": f for k, f in _MATH.items()}
+            for s in self.sources.values():
+                if s.ret == "pack":
+                    ns[f"_pack{s.n_out}"] = struct.Struct(f"={s.n_out}d").pack
+            exec(compile(text, filename, "exec"), ns)
+            self._py_ns = ns
+        return self._py_ns
+
+    def bind(self, name: str, backend: str | None = None, **constants):
+        """The kernel ``name`` as a callable ``f(*inputs)`` with its constant vectors bound.
+
+        Each input is a sequence of floats of the declared length. The result is a list of
+        floats (``ret="list"``), a float (``"scalar"``) or native-order packed doubles
+        (``"pack"``: ``bytes`` from C, from Python too).
+
+        Parameters
+        ----------
+        name : str
+        backend : {"c", "python"}, optional
+            Force one backend for this kernel (``"c"`` only when the library has it).
+        **constants : sequence of float
+            One vector per constant argument.
+
+        Raises
+        ------
+        StructureError
+            See :meth:`KernelSource.check_constants`.
+        """
+        src = self.sources.get(name)
+        if src is None:
+            raise CodegenError(f"library {self.tag} has no kernel {name!r}; it has {sorted(self.sources)}")
+        consts = src.check_constants(constants)
+        use = backend or self.backend
+        if use == "c" and self._cdll is None:
+            raise CodegenError(f"library {self.tag} has no C backend: {self.reason}")
+        if use == "python":
+            fn = self.python_namespace()[f"_make_{name}" if src.constants else name]
+            return fn(*(consts[a] for a, _ in src.constants)) if src.constants else fn
+        return _bind_c(getattr(self._cdll, name), src, consts)
+
+
+def _bind_c(cfn, src: KernelSource, consts: dict):
+    """A Python closure that fills the input buffers, calls ``cfn`` and reads the outputs."""
+    cfn.restype = None
+    cfn.argtypes = None  # ctypes arrays are passed as pointers; no per-call conversion
+    ns = {"_fn": cfn}
+    names = [a for a, _ in src.inputs]
+    lines = [f"def {src.name}({', '.join(names)}):"]
+    call = []
+    for aname, size in src.inputs:
+        ns[f"_b_{aname}"] = (ctypes.c_double * max(size, 1))()
+        if size:
+            lines.append(f"    _b_{aname}[:] = {aname}" if size > 1 else f"    _b_{aname}[0], = {aname}")
+        call.append(f"_b_{aname}")
+    for aname, size in src.constants:
+        buf = (ctypes.c_double * max(size, 1))()
+        buf[:size] = consts[aname]
+        ns[f"_k_{aname}"] = buf
+        call.append(f"_k_{aname}")
+    ns["_out"] = (ctypes.c_double * max(src.n_out, 1))()
+    call.append("_out")
+    lines.append(f"    _fn({', '.join(call)})")
+    if src.ret == "scalar":
+        lines.append("    return _out[0]")
+    elif src.ret == "pack":
+        lines.append("    return bytes(_out)")
+    else:
+        lines.append(f"    return _out[:{src.n_out}]")
+    exec("\n".join(lines) + "\n", ns)
+    return ns[src.name]
+
+
+# ---------------------------------------------------------------------------------------------
+# Bundles: a library written to a folder, with its compiled object, for shipping in an FMU.
+# ---------------------------------------------------------------------------------------------
+
+def write_bundle(folder, name: str, sources, compile: bool = True) -> dict:
+    """Write the library ``name`` to ``folder``: ``<name>.json`` (the sources and signatures),
+    ``<name>.c``, ``<name>.py`` (for reading; the JSON is what is loaded) and, when ``compile``
+    and a compiler is found, ``<name>.so`` (the platform's suffix).
+
+    Returns
+    -------
+    dict
+        ``{"files": [...], "compiled": bool, "reason": str}`` (``reason``: why not compiled).
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    sources = list(sources)
+    c_text = _library_c(sources)
+    manifest = {"format": FORMAT, "name": name, "c_hash": _c_hash(c_text),
+                "kernels": [s.to_json() for s in sources]}
+    files = [f"{name}.json", f"{name}.c", f"{name}.py"]
+    (folder / files[0]).write_text(json.dumps(manifest, sort_keys=True) + "\n", encoding="utf-8")
+    (folder / files[1]).write_text(c_text, encoding="utf-8")
+    (folder / files[2]).write_text(
+        f'"""Generated by uavarm_core.codegen: the Python kernels of {name} (fallback)."""\n\n'
+        + "\n\n".join(s.python for s in sources), encoding="utf-8")
+    compiled, reason = False, ""
+    if compile:
+        try:
+            compile_shared(c_text, folder / f"{name}{_so_suffix()}")
+            files.append(f"{name}{_so_suffix()}")
+            compiled = True
+        except CodegenError as exc:
+            reason = str(exc)
+    else:
+        reason = "compiling switched off"
+    return {"files": files, "compiled": compiled, "reason": reason}
+
+
+def load_bundle(folder, name: str, backend: str | None = None) -> KernelLibrary:
+    """The library ``name`` written by :func:`write_bundle` into ``folder``: its shipped object
+    when present (never compiled here unless it is missing and a compiler is found), else the
+    Python kernels.
+
+    Raises
+    ------
+    CodegenError
+        The manifest is missing or of another format.
+    """
+    folder = Path(folder)
+    path = folder / f"{name}.json"
+    try:
+        manifest = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise CodegenError(f"kernel bundle {path}: {exc}") from exc
+    if manifest.get("format") != FORMAT:
+        raise CodegenError(f"kernel bundle {path} has format {manifest.get('format')!r}, "
+                           f"this code reads {FORMAT}")
+    sources = [KernelSource.from_json(d) for d in manifest["kernels"]]
+    lib = KernelLibrary(sources, tag=name, backend=backend,
+                        prebuilt=folder / f"{name}{_so_suffix()}")
+    if lib.c_hash != manifest["c_hash"]:
+        raise CodegenError(f"kernel bundle {path}: sources do not match their hash")
+    return lib

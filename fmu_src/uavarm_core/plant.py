@@ -1,10 +1,21 @@
-"""The plant: state, fixed-step RK4 integration and outputs of the flying arm (MODEL.md 3, 8).
+"""The plant: state, fixed-step RK4 integration and outputs of the flying arm (docs/model.md).
 
 The state is ``x = [p (3), quat (4), q (n), v_B (3), omega_B (3), dq (n)]`` plus the four motor
 thrusts. One call of :meth:`PlantModel.step` integrates one communication step on equal
 sub-steps of at most ``solver.h_max`` that end exactly on the communication point, so the
 outputs at an instant do not depend on the communication step (for the same input signal).
 Inputs are held constant over a step (zero-order hold), as FMI co-simulation prescribes.
+
+The step is written once, on scalars (:func:`plant_derivative`, :func:`rk4_substep`,
+:func:`output_vector_rec`: plain float code with no numpy and no branch on data, the readable
+reference). It runs as generated kernels (:mod:`uavarm_core.codegen`): one call per RK4
+sub-step (four evaluations of the Articulated-Body Algorithm with drag, wind, friction and tool
+force, and the quaternion renormalised) and one call for all outputs. The kernels take the
+model's numbers (chain, ``g``, drag, friction) as run-time constants, so one trace serves every
+parameter value of a chain structure; they are bit for bit the scalar code run on floats. An FMU
+ships them compiled (``build_fmu``); a parameter set whose structure differs from the shipped
+one (a zero of the default chain made nonzero, see :meth:`ChainConstants.structure
+<uavarm_core.fastdyn.ChainConstants.structure>`) is traced again at initialization.
 """
 from __future__ import annotations
 
@@ -13,8 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import codegen, scalar, signals
 from .chain import Chain, arm_chain
-from .fastdyn import FastDynamics
+from .fastdyn import ChainConstants, FastDynamics, articulated_body_accel, energy_rec, tool_kinematics_rec
 from .params import PlantParams, validate_plant_params
 from .rotation import euler_to_quat
 from .rotors import RotorSet
@@ -74,7 +86,7 @@ class StateLayout:
 
 
 def _quat_rot(qw, qx, qy, qz):
-    """Row-major R_WB of a unit quaternion, on floats."""
+    """Row-major R_WB of a unit quaternion, on scalars."""
     return (
         1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy),
         2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx),
@@ -83,8 +95,200 @@ def _quat_rot(qw, qx, qy, qz):
 
 
 def _euler_of(R):
-    """ZYX Euler angles of a row-major rotation (9 floats), as rotation.rot_to_euler."""
-    return (math.atan2(R[7], R[8]), -math.asin(max(-1.0, min(1.0, R[6]))), math.atan2(R[3], R[0]))
+    """ZYX Euler angles of a row-major rotation (9 scalars), as rotation.rot_to_euler."""
+    return (scalar.atan2(R[7], R[8]), -scalar.asin(scalar.clamp(R[6], -1.0, 1.0)),
+            scalar.atan2(R[3], R[0]))
+
+
+# ---------------------------------------------------------------------------------------------
+# The step and the outputs on scalars (floats, or traced into the kernels).
+# ---------------------------------------------------------------------------------------------
+
+def plant_derivative(accel, cp, layout: StateLayout, x, wrench, tau_joint, wind, f_ext):
+    """``dx/dt`` (eq. (1) solved for ``dxi/dt``, with ``dp/dt = R v_B``, ``dquat/dt``, ``dq``).
+
+    Parameters
+    ----------
+    accel : callable
+        ``accel(R, q, xi, tau, f_ext) -> dxi/dt`` (e.g. :meth:`FastDynamics.accel`).
+    cp : sequence of 7 scalars
+        ``[drag.lin.x, .y, .z (N.s/m), drag.rot.x, .y, .z (N.m.s/rad), arm.friction (N.m.s/rad)]``.
+    layout : StateLayout
+    x : sequence of ``layout.size`` scalars
+    wrench : 4 scalars, ``[f (N), tau_x, tau_y, tau_z (N.m)]`` from the rotors
+    tau_joint : n scalars, [N.m] (already clamped)
+    wind : 3 scalars, [m/s] in W
+    f_ext : 3 scalars, [N] in W at the tool point
+
+    Returns
+    -------
+    list of ``layout.size`` scalars
+    """
+    qw, qx, qy, qz = x[3], x[4], x[5], x[6]
+    R = _quat_rot(qw, qx, qy, qz)
+    q = x[layout.q]
+    xi = x[layout.xi]
+    vx, vy, vz, wx, wy, wz = xi[0], xi[1], xi[2], xi[3], xi[4], xi[5]
+    dq = xi[6:]
+    f, tx, ty, tz = wrench
+    # Drag acts on the air-relative velocity, wind taken to B: R^T wind.
+    ax = vx - (R[0] * wind[0] + R[3] * wind[1] + R[6] * wind[2])
+    ay = vy - (R[1] * wind[0] + R[4] * wind[1] + R[7] * wind[2])
+    az = vz - (R[2] * wind[0] + R[5] * wind[1] + R[8] * wind[2])
+    fr = cp[6]
+    tau = [
+        -cp[0] * ax, -cp[1] * ay, f - cp[2] * az,
+        tx - cp[3] * wx, ty - cp[4] * wy, tz - cp[5] * wz,
+    ] + [tau_joint[i] - fr * dq[i] for i in range(layout.n)]
+    dxi = accel(R, q, xi, tau, f_ext)
+    dp = [
+        R[0] * vx + R[1] * vy + R[2] * vz,
+        R[3] * vx + R[4] * vy + R[5] * vz,
+        R[6] * vx + R[7] * vy + R[8] * vz,
+    ]
+    dquat = [
+        -0.5 * (qx * wx + qy * wy + qz * wz),
+        0.5 * (qw * wx + qy * wz - qz * wy),
+        0.5 * (qw * wy + qz * wx - qx * wz),
+        0.5 * (qw * wz + qx * wy - qy * wx),
+    ]
+    return dp + dquat + list(dq) + list(dxi)
+
+
+def rk4_substep(deriv, x, w0, w_mid, w_end, h):
+    """One classical RK4 step of length ``h`` [s], then the quaternion back on the unit sphere.
+
+    ``deriv(x, wrench)`` is the derivative with the other inputs held; the rotor wrench is
+    ``w0`` at the start, ``w_mid`` at the midpoint and ``w_end`` at the end of the step.
+    """
+    k1 = deriv(x, w0)
+    x2 = [a + 0.5 * h * b for a, b in zip(x, k1)]
+    k2 = deriv(x2, w_mid)
+    x3 = [a + 0.5 * h * b for a, b in zip(x, k2)]
+    k3 = deriv(x3, w_mid)
+    x4 = [a + h * b for a, b in zip(x, k3)]
+    k4 = deriv(x4, w_end)
+    h6 = h / 6.0
+    x = [a + h6 * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
+    # Project back on the unit quaternions (RK4 drifts off them at O(h^5)). A zero or
+    # non-finite norm leaves a state that the validity check refuses.
+    qn = scalar.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
+    d = scalar.select(qn > 0.0, qn, 1.0)
+    x[3], x[4], x[5], x[6] = x[3] / d, x[4] / d, x[5] / d, x[6] / d
+    return x
+
+
+def output_vector_rec(K: ChainConstants, g, layout: StateLayout, x, thrust):
+    """All outputs at the state ``x`` with rotor thrusts ``thrust``, in the order of
+    :func:`output_names` (state, Euler angles, EE pose and rates, thrusts, energy)."""
+    qw, qx, qy, qz = x[3], x[4], x[5], x[6]
+    R = _quat_rot(qw, qx, qy, qz)
+    q, xi = x[layout.q], x[layout.xi]
+    tk = tool_kinematics_rec(K, R, x[layout.p], q, xi)
+    pE, vE, RE, wE = tk[0:3], tk[3:6], tk[6:15], tk[15:18]  # wE: EE angular velocity, E axes
+    eul_E = _euler_of(RE)
+    sp, cp = scalar.sin(eul_E[0]), scalar.cos(eul_E[0])
+    ct = scalar.cos(eul_E[1])
+    # |cos(theta_E)| floored, sign kept (copysign(max(|ct|, floor), ct)).
+    ct = scalar.select(scalar.fabs(ct) < EULER_COS_FLOOR,
+                       scalar.select(ct < 0.0, -EULER_COS_FLOOR, EULER_COS_FLOOR), ct)
+    tt = scalar.sin(eul_E[1]) / ct
+    rates = [
+        wE[0] + sp * tt * wE[1] + cp * tt * wE[2],
+        cp * wE[1] - sp * wE[2],
+        (sp * wE[1] + cp * wE[2]) / ct,
+    ]
+    energy = energy_rec(K, g, x[layout.p], R, q, xi)
+    return (list(x[layout.p]) + [qw, qx, qy, qz] + list(_euler_of(R)) + list(x[layout.v])
+            + list(x[layout.omega]) + list(q) + list(x[layout.dq]) + list(pE) + list(eul_E)
+            + list(vE) + rates + list(thrust) + [energy])
+
+
+def output_names(n: int) -> tuple[str, ...]:
+    """Names of :func:`output_vector_rec` for n joints: the plant FMU's outputs
+    (``signals.PLANT_OUTPUTS``) with its joint block for n joints."""
+    names = signals.PLANT_OUTPUTS
+    i, j = names.index("q1"), names.index("dq2") + 1
+    joints = tuple(f"q{k + 1}" for k in range(n)) + tuple(f"dq{k + 1}" for k in range(n))
+    return names[:i] + joints + names[j:]
+
+
+def _plant_constants(params: PlantParams) -> list:
+    d = params.drag
+    return [d.lin.x, d.lin.y, d.lin.z, d.rot.x, d.rot.y, d.rot.z, params.arm.friction]
+
+
+def _step_input_layout(n: int):
+    """Slices of the sub-step kernel's input vector ``u``:
+    ``[w0 (4), w_mid (4), w_end (4), tau_joint (n), wind (3), f_ext (3), h]``."""
+    return (slice(0, 4), slice(4, 8), slice(8, 12), slice(12, 12 + n), slice(12 + n, 15 + n),
+            slice(15 + n, 18 + n), 18 + n)
+
+
+def plant_kernels(K: ChainConstants, g: float, cp) -> list:
+    """Trace the plant's kernels for the structure of ``K`` (and the zeros of ``cp``).
+
+    ``rk4_free(x, u)`` and ``rk4_force(x, u)`` (without and with the tool force) give the state
+    after one :func:`rk4_substep`, ``u`` laid out as :func:`_step_input_layout`;
+    ``outputs(s)`` gives :func:`output_vector_rec` of ``s = x + thrust``. Constant vectors:
+    ``chain`` (:meth:`ChainConstants.vector`) and ``plant`` (drag and friction, as ``cp`` of
+    :func:`plant_derivative`).
+
+    Returns
+    -------
+    list of uavarm_core.codegen.KernelSource
+    """
+    n = K.n
+    layout = StateLayout(n)
+    sw0, swm, swe, stj, swind, sf, ih = _step_input_layout(n)
+    consts = [("chain", None), ("plant", None)]
+    out = []
+    for name, with_force in (("rk4_free", False), ("rk4_force", True)):
+        tr = codegen.Tracer()
+        Ks, gs = K.traced(tr, g)
+        cps = tr.constants("plant", cp)
+        x, u = tr.inputs("x", layout.size), tr.inputs("u", 19 + n)
+        tau_joint, wind, f_ext = u[stj], u[swind], u[sf]
+
+        def accel(R, q, xi, tau, F, Ks=Ks, gs=gs, with_force=with_force):
+            return articulated_body_accel(Ks, gs, R, q, xi, tau, F if with_force else None)
+
+        def deriv(xs, w, cps=cps, accel=accel, tau_joint=tau_joint, wind=wind, f_ext=f_ext):
+            return plant_derivative(accel, cps, layout, xs, w, tau_joint, wind, f_ext)
+
+        xn = rk4_substep(deriv, x, u[sw0], u[swm], u[swe], u[ih])
+        out.append(tr.kernel(name, [("x", x), ("u", u)], xn, consts))
+    tr = codegen.Tracer()
+    Ks, gs = K.traced(tr, g)
+    tr.constants("plant", cp)
+    s = tr.inputs("s", layout.size + 4)
+    y = output_vector_rec(Ks, gs, layout, s[:layout.size], s[layout.size:])
+    out.append(tr.kernel("outputs", [("s", s)], y, consts))
+    return out
+
+
+# Plant kernel libraries by (structure, backend), traced once per process.
+_LIBRARIES: dict = {}
+
+
+def plant_library(K: ChainConstants, g: float, cp, backend: str | None = None):
+    """The :class:`uavarm_core.codegen.KernelLibrary` of :func:`plant_kernels` for the
+    structure of ``K`` and ``cp`` (traced on first use in the process, compiled objects cached
+    on disk)."""
+    want = backend or codegen.backend_choice()
+    key = (K.structure(g), tuple(v == 0.0 for v in cp), want)
+    lib = _LIBRARIES.get(key)
+    if lib is None:
+        lib = codegen.KernelLibrary(plant_kernels(K, g, cp), tag=f"plant-n{K.n}", backend=want)
+        _LIBRARIES[key] = lib
+    return lib
+
+
+def shipped_kernels() -> dict:
+    """The kernel libraries a plant FMU ships (``build_fmu``): ``{"plant": sources}`` for the
+    default parameters' chain structure."""
+    p = PlantParams()
+    return {"plant": plant_kernels(ChainConstants(arm_chain(p)), p.g, _plant_constants(p))}
 
 
 class PlantModel:
@@ -97,25 +301,66 @@ class PlantModel:
     chain : Chain, optional
         The arm; by default :func:`arm_chain` of ``params``. Any number of joints.
     dynamics : object, optional
-        Forward-dynamics backend with ``accel(R, q, xi, tau, f_tool_world)``; default
-        :class:`FastDynamics`.
+        Forward-dynamics backend with ``accel(R, q, xi, tau, f_tool_world)``. By default the
+        step runs as the generated kernels; with a backend given it runs the scalar code of
+        :func:`rk4_substep` on floats with that backend (e.g. the numpy reference model).
+    kernels : uavarm_core.codegen.KernelLibrary, optional
+        Plant kernels to use (an FMU's shipped ones); when they were traced for another chain
+        structure the kernels are traced again (``kernel_origin`` says which happened).
+    backend : {"auto", "c", "python"}, optional
+        For kernels traced here; default ``UAVARM_KERNELS``.
+
+    Attributes
+    ----------
+    kernel_origin : str
+        ``"given"`` (the ``kernels`` served) or ``"traced"``.
+    kernel_note : str
+        Why given kernels were not used (empty otherwise).
     """
 
-    def __init__(self, params: PlantParams, chain: Chain | None = None, dynamics=None):
+    def __init__(self, params: PlantParams, chain: Chain | None = None, dynamics=None,
+                 kernels=None, backend: str | None = None):
         validate_plant_params(params)
         self.params = params
         self.chain = chain if chain is not None else arm_chain(params)
         self.layout = StateLayout(self.chain.n)
-        self.fast = FastDynamics(self.chain, params.g)
-        self.dyn = dynamics if dynamics is not None else self.fast
+        self.output_names = output_names(self.chain.n)
+        self.constants = ChainConstants(self.chain)
+        g = float(params.g)
+        consts = {"chain": self.constants.vector(g), "plant": _plant_constants(params)}
+        self.kernel_origin, self.kernel_note = "traced", ""
+        lib = None
+        if kernels is not None:
+            try:
+                bound = self._bind(kernels, consts)
+                lib, self.kernel_origin = kernels, "given"
+            except (codegen.StructureError, codegen.CodegenError) as exc:
+                self.kernel_note = str(exc)
+        if lib is None:
+            lib = plant_library(self.constants, g, consts["plant"], backend)
+            bound = self._bind(lib, consts)
+        self.kernels = lib
+        self._rk4_free, self._rk4_force, self._outputs = bound
+        self._fast = None
+        self.dyn = dynamics
         r = params.rotor
         self.rotors = RotorSet(r.L, r.kappa, r.f_max, r.tau_m)
-        d = params.drag
-        self._c_lin = (d.lin.x, d.lin.y, d.lin.z)
-        self._c_rot = (d.rot.x, d.rot.y, d.rot.z)
-        self._friction = params.arm.friction
+        self._cp = consts["plant"]
         self._tau_max = params.arm.tau_max
         self.reset()
+
+    def _bind(self, lib, consts):
+        if lib.sources["outputs"].inputs != (("s", self.layout.size + 4),):
+            raise codegen.StructureError(f"the kernels are for another number of joints "
+                                         f"than {self.chain.n}")
+        return tuple(lib.bind(k, **consts) for k in ("rk4_free", "rk4_force", "outputs"))
+
+    @property
+    def fast(self) -> FastDynamics:
+        """The chain's :class:`FastDynamics` (traced on first use: the step does not need it)."""
+        if self._fast is None:
+            self._fast = FastDynamics(self.chain, self.params.g)
+        return self._fast
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -155,39 +400,9 @@ class PlantModel:
     # ------------------------------------------------------------------ dynamics
     def derivative(self, x, wrench, tau_joint, wind, f_ext):
         """``dx/dt`` for the rotors' wrench ``[f, tau_x, tau_y, tau_z]`` and joint torques
-        ``tau_joint`` (floats)."""
-        L = self.layout
-        n = L.n
-        qw, qx, qy, qz = x[3], x[4], x[5], x[6]
-        R = _quat_rot(qw, qx, qy, qz)
-        q = x[L.q]
-        xi = x[L.xi]
-        vx, vy, vz, wx, wy, wz = xi[0], xi[1], xi[2], xi[3], xi[4], xi[5]
-        dq = xi[6:]
-        f, tx, ty, tz = wrench
-        # Drag acts on the air-relative velocity, wind taken to B: R^T wind.
-        ax = vx - (R[0] * wind[0] + R[3] * wind[1] + R[6] * wind[2])
-        ay = vy - (R[1] * wind[0] + R[4] * wind[1] + R[7] * wind[2])
-        az = vz - (R[2] * wind[0] + R[5] * wind[1] + R[8] * wind[2])
-        cl, cr = self._c_lin, self._c_rot
-        fr = self._friction
-        tau = [
-            -cl[0] * ax, -cl[1] * ay, f - cl[2] * az,
-            tx - cr[0] * wx, ty - cr[1] * wy, tz - cr[2] * wz,
-        ] + [tau_joint[i] - fr * dq[i] for i in range(n)]
-        dxi = self.dyn.accel(R, q, xi, tau, f_ext)
-        dp = [
-            R[0] * vx + R[1] * vy + R[2] * vz,
-            R[3] * vx + R[4] * vy + R[5] * vz,
-            R[6] * vx + R[7] * vy + R[8] * vz,
-        ]
-        dquat = [
-            -0.5 * (qx * wx + qy * wy + qz * wz),
-            0.5 * (qw * wx + qy * wz - qz * wy),
-            0.5 * (qw * wy + qz * wx - qx * wz),
-            0.5 * (qw * wz + qx * wy - qy * wx),
-        ]
-        return dp + dquat + list(dq) + list(dxi)
+        ``tau_joint`` (floats), with the ``dynamics`` backend (default :attr:`fast`)."""
+        accel = (self.dyn or self.fast).accel
+        return plant_derivative(accel, self._cp, self.layout, x, wrench, tau_joint, wind, f_ext)
 
     def step(self, dt: float, u, wind=(0.0, 0.0, 0.0), f_ext=(0.0, 0.0, 0.0)) -> None:
         """Advance by ``dt`` with the inputs held; on error the state is left untouched.
@@ -206,17 +421,19 @@ class PlantModel:
             Non-finite input or step, or a state leaving the validity envelope.
         """
         n = self.chain.n
-        vals = list(u) + list(wind) + list(f_ext) + [dt]
         if len(u) != 4 + n:
             raise PlantError(f"u has {len(u)} entries, expected {4 + n}")
-        if not all(math.isfinite(v) for v in vals):
-            raise PlantError(f"non-finite input at t = {self.t:.6g} s")
-        if dt <= 0.0:
-            raise PlantError(f"step size {dt!r} must be positive")
         # Plain floats from here on: numpy scalars would slow every operation of the step.
         u = [float(v) for v in u]
         wind = [float(v) for v in wind]
         f_ext = [float(v) for v in f_ext]
+        if len(wind) != 3 or len(f_ext) != 3:
+            raise PlantError(f"wind and f_ext need 3 entries each, got {len(wind)} and {len(f_ext)}")
+        dt = float(dt)
+        if not all(math.isfinite(v) for v in u + wind + f_ext + [dt]):
+            raise PlantError(f"non-finite input at t = {self.t:.6g} s")
+        if dt <= 0.0:
+            raise PlantError(f"step size {dt!r} must be positive")
         f_cmd = self.rotors.command(u[:4])
         tm = self._tau_max
         tau_joint = [min(max(t, -tm), tm) for t in u[4:]]
@@ -224,28 +441,24 @@ class PlantModel:
         h = dt / nsub
         x, thrust = self.x, self.thrust
         lag, wrench = self.rotors.lag, self.rotors.wrench
-        deriv = self.derivative
         lagged = self.rotors.tau_m > 0.0
         if not lagged:  # ideal motors: one wrench for the whole step
             w0 = w_mid = w_end = wrench(f_cmd)
             th_end = f_cmd
+        if self.dyn is None:
+            kernel = self._rk4_force if (f_ext[0] or f_ext[1] or f_ext[2]) else self._rk4_free
+            rest = tau_joint + wind + f_ext + [h]
+        else:
+            def deriv(xs, w):
+                return self.derivative(xs, w, tau_joint, wind, f_ext)
         for k in range(nsub):
             if lagged:
                 th_end = lag(thrust, f_cmd, h)
                 w0, w_mid, w_end = wrench(thrust), wrench(lag(thrust, f_cmd, 0.5 * h)), wrench(th_end)
-            k1 = deriv(x, w0, tau_joint, wind, f_ext)
-            x2 = [a + 0.5 * h * b for a, b in zip(x, k1)]
-            k2 = deriv(x2, w_mid, tau_joint, wind, f_ext)
-            x3 = [a + 0.5 * h * b for a, b in zip(x, k2)]
-            k3 = deriv(x3, w_mid, tau_joint, wind, f_ext)
-            x4 = [a + h * b for a, b in zip(x, k3)]
-            k4 = deriv(x4, w_end, tau_joint, wind, f_ext)
-            h6 = h / 6.0
-            x = [a + h6 * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
-            # Project back on the unit quaternions (RK4 drifts off them at O(h^5)).
-            qn = math.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
-            if qn > 0.0 and math.isfinite(qn):
-                x[3], x[4], x[5], x[6] = x[3] / qn, x[4] / qn, x[5] / qn, x[6] / qn
+            if self.dyn is None:
+                x = kernel(x, [*w0, *w_mid, *w_end, *rest])
+            else:
+                x = rk4_substep(deriv, x, w0, w_mid, w_end, h)
             thrust = th_end
             self._check_state(x, self.t + (k + 1) * h)
         self.x, self.thrust = x, list(thrust)
@@ -273,42 +486,11 @@ class PlantModel:
                 )
 
     # ------------------------------------------------------------------ outputs
+    def output_vector(self) -> list[float]:
+        """The outputs at the current state, in the order of :attr:`output_names` (for n = 2
+        the plant FMU's outputs, ``fmi_support.plant_spec().names("output")``)."""
+        return self._outputs(self.x + self.thrust)
+
     def outputs(self) -> dict[str, float]:
-        """Output values by name at the current state (MODEL.md section 5, UAVARMPlant)."""
-        x, L = self.x, self.layout
-        qw, qx, qy, qz = x[L.quat]
-        R = _quat_rot(qw, qx, qy, qz)
-        q, dq = x[L.q], x[L.dq]
-        euler = _euler_of(R)
-        ee = self.fast.tool_kinematics(R, x[L.p], q, x[L.xi])
-        out = {
-            "p.x": x[0], "p.y": x[1], "p.z": x[2],
-            "quat.w": qw, "quat.x": qx, "quat.y": qy, "quat.z": qz,
-            "euler.phi": float(euler[0]), "euler.theta": float(euler[1]), "euler.psi": float(euler[2]),
-            "v.x": x[L.v][0], "v.y": x[L.v][1], "v.z": x[L.v][2],
-            "omega.x": x[L.omega][0], "omega.y": x[L.omega][1], "omega.z": x[L.omega][2],
-        }
-        for i in range(self.chain.n):
-            out[f"q{i + 1}"] = q[i]
-            out[f"dq{i + 1}"] = dq[i]
-        eul_E = _euler_of(ee["R"])
-        wE = ee["omega_E"]  # EE angular velocity in E axes
-        sp, cp = math.sin(eul_E[0]), math.cos(eul_E[0])
-        ct = math.cos(eul_E[1])
-        ct = math.copysign(max(abs(ct), EULER_COS_FLOOR), ct)
-        tt = math.sin(eul_E[1]) / ct
-        rates = (
-            wE[0] + sp * tt * wE[1] + cp * tt * wE[2],
-            cp * wE[1] - sp * wE[2],
-            (sp * wE[1] + cp * wE[2]) / ct,
-        )
-        for k, key in enumerate(("x", "y", "z")):
-            out[f"ee.p.{key}"] = ee["p"][k]
-            out[f"ee.v.{key}"] = ee["v"][k]
-        for k, key in enumerate(("phi", "theta", "psi")):
-            out[f"ee.euler.{key}"] = float(eul_E[k])
-            out[f"ee.euler_rate.{key}"] = rates[k]
-        for i in range(4):
-            out[f"rotor.f{i + 1}"] = self.thrust[i]
-        out["energy"] = self.fast.energy(x[L.p], R, q, x[L.xi])
-        return out
+        """Output values by name at the current state (the UAVARMPlant outputs of docs/model.md)."""
+        return dict(zip(self.output_names, self._outputs(self.x + self.thrust)))

@@ -6,7 +6,17 @@ serialization on); the modelDescription is rewritten from the FMU's variable tab
 ``uavarm_core.fmi_support`` (units, descriptions, exact start values and dependencies); the
 archive gets ``resources/requirements.txt`` (for ``pythonfmu deploy``), the build stamp, and the
 slave module renamed to ``<script>__<build id>``, so that FMUs of different builds loaded in one
-process each run their own bundled code.
+process each run their own bundled code, and hash-checked bytecode of every bundled source (a
+first instance would otherwise compile the core from source).
+
+Generated kernels. Each FMU lists the core functions that give the kernel libraries it ships
+(``shipped_kernels()`` of a core module, returning ``{bundle name: kernel sources}``). The build
+traces them, compiles each library with the system C compiler
+(:func:`uavarm_core.codegen.write_bundle`) and puts it in ``resources/kernels/``: the shared
+object (for the build machine's platform, linux64 here), the C, the generated Python (the
+fallback where the object cannot be loaded) and a manifest. Without a C compiler (or with
+``UAVARM_KERNELS=python``) only the Python kernels are shipped, and :attr:`BuiltFmu.kernels`
+says so.
 """
 from __future__ import annotations
 
@@ -23,7 +33,8 @@ from typing import Callable, Iterable, Optional, Union
 
 from .modeldesc import VarMeta, finalize_model_description
 from .native import native_step  # Linux loader for non-Python hosts (build_fmu/native.py)
-from .packaging import build_slave_fmu, build_stamp, patch_fmu, read_model_description_text, source_build_id
+from .packaging import (build_slave_fmu, build_stamp, bytecode_resources, patch_fmu, read_model_description_text,
+                        source_build_id)
 
 __all__ = [
     "BuildError",
@@ -52,6 +63,14 @@ _FMUS = {
     "UAVARMController": ("uavarm_controller_slave.py", "controller_spec"),
     "UAVARMReference": ("uavarm_reference_slave.py", "reference_spec"),
 }
+# modelName -> the uavarm_core modules whose shipped_kernels() gives the kernels it ships
+# (resources/kernels/<bundle>.*; the slave loads them with uavarm_core.codegen.load_bundle).
+KERNEL_PROVIDERS: dict[str, tuple[str, ...]] = {
+    "UAVARMPlant": ("plant",),
+    "UAVARMController": (),
+    "UAVARMReference": (),
+}
+KERNEL_FOLDER = "kernels"
 FMU_NAMES: tuple[str, ...] = tuple(_FMUS)
 
 # Pins for the third-party packages the bundled code imports; the build refuses an import that
@@ -83,6 +102,11 @@ class BuiltFmu:
     n_variables : int
     seconds : float
         Wall time of the build.
+    kernels : tuple of (str, bool)
+        The kernel bundles shipped in ``resources/kernels/`` and whether each was compiled
+        (False: only its Python kernels are shipped).
+    kernel_note : str
+        Why a bundle was not compiled (empty when all were).
     """
 
     name: str
@@ -90,6 +114,8 @@ class BuiltFmu:
     build_id: str
     n_variables: int
     seconds: float
+    kernels: tuple = ()
+    kernel_note: str = ""
 
     @property
     def core_module(self) -> str:
@@ -97,13 +123,13 @@ class BuiltFmu:
         return f"uavarm_core__{self.build_id}"
 
 
-def _core_fmi_support():
-    """``uavarm_core.fmi_support`` from this repository's ``fmu_src`` (imported once)."""
+def _core_module(name: str = "fmi_support"):
+    """``uavarm_core.<name>`` from this repository's ``fmu_src`` (imported once)."""
     loaded = sys.modules.get("uavarm_core")
     if loaded is None:
         sys.path.insert(0, str(FMU_SRC))
         try:
-            module = importlib.import_module("uavarm_core.fmi_support")
+            module = importlib.import_module(f"uavarm_core.{name}")
         finally:
             sys.path.remove(str(FMU_SRC))
         return module
@@ -111,7 +137,32 @@ def _core_fmi_support():
     if CORE_DIR.resolve() not in where:
         raise BuildError(f"this process already imported another uavarm_core (from {where}); "
                          f"build from a process that has not, or from {CORE_DIR}")
-    return importlib.import_module("uavarm_core.fmi_support")
+    return importlib.import_module(f"uavarm_core.{name}")
+
+
+def _core_fmi_support():
+    return _core_module("fmi_support")
+
+
+def _kernel_resources(name: str, folder: Path) -> tuple[dict[str, bytes], tuple, str]:
+    """Trace and compile the kernels that FMU ``name`` ships, as extra resources.
+
+    Returns ``(resources, kernels, note)`` for :func:`patch_fmu` and :class:`BuiltFmu`.
+    """
+    codegen = _core_module("codegen")
+    compile_ = codegen.backend_choice() != "python" and codegen.find_compiler() is not None
+    resources, kernels, notes = {}, [], []
+    for module in KERNEL_PROVIDERS.get(name, ()):
+        for bundle, sources in _core_module(module).shipped_kernels().items():
+            info = codegen.write_bundle(folder, bundle, sources, compile=compile_)
+            for f in info["files"]:
+                resources[f"{KERNEL_FOLDER}/{f}"] = (folder / f).read_bytes()
+            kernels.append((bundle, info["compiled"]))
+            if not info["compiled"]:
+                why = info["reason"] if compile_ else ("UAVARM_KERNELS=python" if codegen.backend_choice() == "python"
+                                                       else "no C compiler found")
+                notes.append(f"{bundle}: Python kernels only ({why})")
+    return resources, tuple(kernels), "; ".join(notes)
 
 
 def _stage_core(dest: Path) -> Path:
@@ -196,9 +247,17 @@ def build_one(name: str, out_dir: PathLike = DEFAULT_OUT) -> BuiltFmu:
             xml = finalize_model_description(
                 read_model_description_text(raw), _var_meta(spec), description=spec.description,
                 default_experiment=spec.default_experiment)
+            kernel_files, kernels, kernel_note = _kernel_resources(name, tmp / KERNEL_FOLDER)
             extra = {"requirements.txt": ("\n".join(requirements) + "\n").encode("utf-8"),
-                     **build_stamp(build_id, core_package=CORE_DIR.name, fmu=name, script=script.name)}
-            patch_fmu(raw, xml, extra, slave_module=f"{script.stem}__{build_id}")
+                     **build_stamp(build_id, core_package=CORE_DIR.name, fmu=name, script=script.name),
+                     **kernel_files}
+            slave_module = f"{script.stem}__{build_id}"
+            # Bytecode, so that a first instance does not compile the bundled core from source.
+            # (The kernels' Python is executed from its text, never imported: no bytecode.)
+            modules = {k: v for k, v in extra.items() if k.endswith(".py") and not k.startswith(f"{KERNEL_FOLDER}/")}
+            extra.update(bytecode_resources(raw, renames={script.name: f"{slave_module}.py"},
+                                            extra_sources=modules))
+            patch_fmu(raw, xml, extra, slave_module=slave_module)
             native_step(raw)  # binaries/linux64: libpython loader (build_fmu/native.py)
             target = out_dir / f"{name}.fmu"
             shutil.move(str(raw), str(target))
@@ -207,7 +266,8 @@ def build_one(name: str, out_dir: PathLike = DEFAULT_OUT) -> BuiltFmu:
         raise
     except Exception as exc:
         raise BuildError(f"{name}: {type(exc).__name__}: {exc}") from exc
-    return BuiltFmu(name, target.resolve(), build_id, len(spec.variables), time.perf_counter() - start)
+    return BuiltFmu(name, target.resolve(), build_id, len(spec.variables), time.perf_counter() - start,
+                    kernels, kernel_note)
 
 
 def build_all(out_dir: PathLike = DEFAULT_OUT, names: Optional[Iterable[str]] = None,

@@ -9,7 +9,9 @@ because the pythonfmu wrapper imports by module name. :func:`build_slave_fmu` un
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
+import marshal
 import os
 import sys
 import tempfile
@@ -23,6 +25,7 @@ __all__ = [
     "PackagingError",
     "build_slave_fmu",
     "build_stamp",
+    "bytecode_resources",
     "patch_fmu",
     "read_model_description_text",
     "source_build_id",
@@ -307,3 +310,55 @@ def build_stamp(build_id: str, core_package: str = "uavarm_core", **extra: Any) 
         "uavarm_build.json": (json.dumps(meta, indent=2, sort_keys=True) + "\n").encode("utf-8"),
         f"{core_package}/_build_id.py": f'"""Written by build_fmu.packaging."""\nBUILD_ID = {build_id!r}\n'.encode("utf-8"),
     }
+
+
+def bytecode_resources(fmu_path: PathLike, renames: Optional[Mapping[str, str]] = None,
+                       extra_sources: Optional[Mapping[str, bytes]] = None) -> dict[str, bytes]:
+    """Byte-compiled ``__pycache__`` files for the Python sources under ``resources/``.
+
+    An FMU is unpacked into a fresh folder by its host, and the pythonfmu wrapper writes no
+    bytecode: without these files every first instance in a process compiles the whole bundled
+    core from source (most of the time of instantiation). The files are hash-checked pycs
+    (PEP 552): the interpreter uses one only if it was compiled from exactly the source beside
+    it, whatever the unpacked files' times, and only if it is the same Python version as the
+    build's (``cpython-XY`` in the name); any other interpreter compiles the source as before.
+
+    Parameters
+    ----------
+    fmu_path : path
+        The FMU whose ``resources/**/*.py`` are compiled.
+    renames : mapping of str to str, optional
+        Source paths relative to ``resources/`` that :func:`patch_fmu` renames
+        (``{"slave.py": "slave__id.py"}``): their bytecode is named after the new name.
+    extra_sources : mapping of str to bytes, optional
+        Sources that :func:`patch_fmu` will add (paths relative to ``resources/``).
+
+    Returns
+    -------
+    dict of str to bytes
+        For :func:`patch_fmu`'s ``extra_resources``.
+
+    Raises
+    ------
+    PackagingError
+        A bundled source does not compile (the message names it).
+    """
+    flags = (0b11).to_bytes(4, "little")  # hash-based, checked against the source
+    sources = {}
+    with zipfile.ZipFile(fmu_path) as zf:
+        for info in zf.infolist():
+            name = PurePosixPath(info.filename)
+            if name.parts[:1] != ("resources",) or name.suffix != ".py" or "__pycache__" in name.parts:
+                continue
+            rel = str(name.relative_to("resources"))
+            sources[(renames or {}).get(rel, rel)] = zf.read(info)
+    sources.update(extra_sources or {})
+    out = {}
+    for rel, data in sources.items():
+        try:
+            code = compile(data, rel, "exec", dont_inherit=True, optimize=0)
+        except SyntaxError as exc:
+            raise PackagingError(f"{fmu_path}: {rel} does not compile: {exc}") from exc
+        pyc = importlib.util.cache_from_source(rel, optimization="")
+        out[pyc] = importlib.util.MAGIC_NUMBER + flags + importlib.util.source_hash(data) + marshal.dumps(code)
+    return out

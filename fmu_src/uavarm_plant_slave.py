@@ -4,19 +4,39 @@ A thin adapter of ``uavarm_core.plant.PlantModel``: inputs are held over a commu
 the core integrates on sub-steps of at most ``solver.h_max`` landing on the communication point,
 and the outputs are the core's outputs at that point. Outputs depend on the state only.
 
+The step and the outputs run as generated kernels (``uavarm_core.plant``). A built FMU ships
+them in ``resources/kernels/`` (compiled for linux64, plus their Python as the fallback), so
+that instantiation neither traces nor compiles; a parameter set of another chain structure (a
+zero of the default chain made nonzero) makes the plant trace its kernels again, with a warning
+in the log. From the source tree (no ``kernels`` folder) the kernels are traced once per process.
+
 Errors never leave the slave (see ``uavarm_boot``): a non-finite input or a state that leaves
 the model's validity makes ``do_step`` return False (fmi2Discard) with the state unchanged; an
 impossible parameter is logged at exitInitializationMode and every step is refused.
 """
 import copy
+from pathlib import Path
 
 import uavarm_boot
 
 if getattr(uavarm_boot, "BOOT_API", 0) < 2:
     raise ImportError(f"uavarm_boot at {uavarm_boot.__file__} is too old (BOOT_API < 2)")
 boot = uavarm_boot.load_bundled(__file__, "uavarm_boot")  # this FMU's own copy
-core = boot.load_bundled(__file__, "uavarm_core", submodules=("fmi_support", "params", "plant"))
+core = boot.load_bundled(__file__, "uavarm_core", submodules=("codegen", "fmi_support", "params", "plant"))
 fmi = core.fmi_support
+
+KERNEL_DIR = Path(__file__).resolve().parent / "kernels"
+KERNEL_BUNDLE = "plant"
+
+
+def shipped_kernels():
+    """``(library, note)``: this FMU's shipped plant kernels (None without them) and why not."""
+    if not (KERNEL_DIR / f"{KERNEL_BUNDLE}.json").is_file():
+        return None, ""
+    try:
+        return core.codegen.load_bundle(KERNEL_DIR, KERNEL_BUNDLE), ""
+    except core.codegen.CodegenError as exc:
+        return None, f"the shipped plant kernels cannot be used ({exc}); traced again"
 
 _NAN = float("nan")
 
@@ -30,10 +50,17 @@ class UAVARMPlant(boot.CoreSlave):
         self._model_params = None  # the parameter values it was built with
         self._y = None             # outputs at the current communication point
 
-    def _build_model(self):
+    def _build_model(self, report=False):
         values = self.param_values()
-        model = core.plant.PlantModel(copy.deepcopy(self.params))
+        kernels, note = shipped_kernels()
+        model = core.plant.PlantModel(copy.deepcopy(self.params), kernels=kernels)
         model.t = self._t0  # the core counts time only for its messages
+        if report:
+            if kernels is not None and model.kernel_origin != "given":
+                note = (f"the shipped plant kernels do not fit these parameters "
+                        f"({model.kernel_note}); traced again")
+            if note:
+                self._warning(note)
         return model, values
 
     # -- hooks -------------------------------------------------------------------------------
@@ -43,7 +70,7 @@ class UAVARMPlant(boot.CoreSlave):
             self._y = None  # parameters changed: initial outputs to recompute
 
     def _initialize(self):
-        self._model, self._model_params = self._build_model()
+        self._model, self._model_params = self._build_model(report=True)
         self._y = self._model.outputs()
 
     def _output(self, name):

@@ -291,11 +291,22 @@ def test_bundle_round_trip(tmp_path, monkeypatch, compiled):
     assert info["compiled"] is compiled
     monkeypatch.setenv("UAVARM_CACHE", str(tmp_path / "empty-cache"))
     monkeypatch.setattr(codegen, "find_compiler", lambda: None)  # loading never compiles
-    lib = codegen.load_bundle(tmp_path / "b", "every_lib")
+    lib = codegen.load_bundle(tmp_path / "b", "every_lib", backend="auto")
     assert lib.backend == ("c" if compiled else "python")
     x = [0.3, -1.2, 2.0, 0.5]
     assert lib.bind("every", k=[1e-3, 0.7])(x) == every_function(x, [1e-3, 0.7])
-    assert lib.sources["every"] == src
+    got = lib.sources["every"]
+    assert (got.inputs, got.constants, got.folded, got.ret) == (src.inputs, src.constants, src.folded, src.ret)
+    assert codegen.load_bundle(tmp_path / "b", "every_lib", backend="auto") is lib  # once per process
+
+
+def test_bundle_whose_python_was_edited_is_refused(tmp_path):
+    codegen.write_bundle(tmp_path, "lib", [trace_every_function([1.0, 1.0])], compile=False)
+    py = tmp_path / "lib.py"
+    py.write_text(py.read_text().replace("return [", "return [0.0 * "))
+    lib = codegen.load_bundle(tmp_path, "lib", backend="python")
+    with pytest.raises(codegen.CodegenError, match="does not match its manifest"):
+        lib.bind("every", k=[1.0, 1.0])
 
 
 def test_bundle_of_another_format_is_refused(tmp_path):

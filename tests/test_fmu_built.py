@@ -6,6 +6,7 @@ this very process does not leak into them; the tests check that too.
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import sys
@@ -103,7 +104,63 @@ def test_archive_contents(built, name):
     assert "numpy>=1.24" in requirements and all(">=" in r for r in requirements)
     assert "resources/uavarm_boot.py" in names
     assert "resources/uavarm_core/data/waypoints_example.csv" in names
-    assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
+    # Bytecode only as hash-checked pycs of the shipped sources (no stale caches of the build).
+    pycs = {n for n in names if "__pycache__" in n or n.endswith(".pyc")}
+    sources = {n for n in names if n.endswith(".py") and not n.startswith("resources/kernels/")}
+    assert pycs and pycs == {"resources/" + importlib.util.cache_from_source(n[len("resources/"):], optimization="")
+                             for n in sources}
+    with zipfile.ZipFile(fmu.path) as zf:
+        for src in sources:
+            data = zf.read(src)
+            pyc = zf.read("resources/" + importlib.util.cache_from_source(src[len("resources/"):], optimization=""))
+            assert pyc[:4] == importlib.util.MAGIC_NUMBER and pyc[4:8] == (3).to_bytes(4, "little")
+            assert pyc[8:16] == importlib.util.source_hash(data), src
+
+
+def test_plant_ships_its_kernels_and_the_others_none(built):
+    from uavarm_core import codegen
+
+    compiled = codegen.find_compiler() is not None and codegen.backend_choice() != "python"
+    assert built["UAVARMPlant"].kernels == (("plant", compiled),)
+    with zipfile.ZipFile(built["UAVARMPlant"].path) as zf:
+        names = set(zf.namelist())
+        manifest = json.loads(zf.read("resources/kernels/plant.json"))
+    expected = {"resources/kernels/plant.json", "resources/kernels/plant.py", "resources/kernels/plant.c"}
+    assert expected <= names
+    assert ("resources/kernels/plant.so" in names) is compiled
+    assert [k["name"] for k in manifest["kernels"]] == ["rk4_free", "rk4_force", "outputs"]
+    for name in ("UAVARMController", "UAVARMReference"):
+        assert built[name].kernels == ()
+
+
+def test_plant_runs_the_shipped_kernels_for_other_parameters(built, opened):
+    """No trace at instantiation, and the shipped kernels serve non-default parameters: the
+    FMU's steps equal the core's bit for bit."""
+    from uavarm_core.paramtools import set_param
+
+    values = {"payload.m": 0.2, "arm.l1": 0.2, "arm.c1": 0.1, "body.m": 1.7, "drag.lin.z": 0.0}
+    inst = opened(built["UAVARMPlant"], "kernels")
+    inst.initialize(params=values)
+    core = built["UAVARMPlant"].core_module
+    plant_mod, codegen_mod = sys.modules[f"{core}.plant"], sys.modules[f"{core}.codegen"]
+    assert len(plant_mod._LIBRARIES) == 0  # nothing traced in the FMU's core
+    (lib,) = [v for k, v in codegen_mod._BUNDLES.items() if k[1] == "plant"]
+    compiled = codegen_mod.find_compiler() is not None and codegen_mod.backend_choice() != "python"
+    assert lib.backend == ("c" if compiled else "python")
+    assert not [m for _, m in inst.messages if "traced again" in m]
+    p = PlantParams()
+    for k, v in values.items():
+        set_param(p, k, v)
+    ref = PlantModel(p)
+    u = [20.0, 0.01, -0.02, 0.003, 0.05, -0.04]
+    wind, f_ext = [1.0, -0.5, 0.2], [0.3, 0.0, -0.2]
+    inst.set(dict(zip(U_NAMES, u)) | {"wind.x": 1.0, "wind.y": -0.5, "wind.z": 0.2,
+                                      "F_ext.x": 0.3, "F_ext.y": 0.0, "F_ext.z": -0.2})
+    for k in range(100):
+        inst.fmu.doStep(k * 1e-3, 1e-3)
+        ref.step(1e-3, u, wind, f_ext)
+    got = inst.get(PLANT_OUTPUTS)
+    assert got == ref.output_vector()
 
 
 def test_cli_runs_from_any_directory(tmp_path):

@@ -175,3 +175,144 @@ def test_fast_and_readable_dynamics_integrate_alike():
         fast.step(1e-3, u)
         slow.step(1e-3, u)
     np.testing.assert_allclose(fast.x, slow.x, rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------------------------------------ generated step
+from uavarm_core import codegen, signals  # noqa: E402
+from uavarm_core.chain import Chain, Link, arm_chain  # noqa: E402
+from uavarm_core.fastdyn import FastDynamics  # noqa: E402
+from uavarm_core.plant import output_names, plant_kernels, plant_library  # noqa: E402
+from uavarm_core.rotation import rot_to_euler  # noqa: E402
+
+HAVE_CC = codegen.find_compiler() is not None
+BUSY_U = [19.0, 0.02, -0.015, 0.004, 0.08, -0.06]
+
+
+def _drive(plant, steps, wind=(0.8, -0.4, 0.1), f_ext=(0.2, -0.1, 0.3)):
+    """Steps with wind and a tool force, then without the force; the outputs after each."""
+    out = []
+    for k in range(steps):
+        plant.step(1e-3, BUSY_U, wind, f_ext if k < steps // 2 else (0.0, 0.0, 0.0))
+        out.append(plant.output_vector())
+    return out
+
+
+def test_output_vector_is_the_fmu_order_and_the_outputs_by_name():
+    plant = PlantModel(params(**MOVING))
+    assert output_names(2) == signals.PLANT_OUTPUTS
+    assert dict(zip(signals.PLANT_OUTPUTS, plant.output_vector())) == plant.outputs()
+
+
+def test_outputs_equal_their_definitions():
+    """The outputs kernel against the numpy rotation helpers and FastDynamics' tool terms."""
+    plant = PlantModel(params(**MOVING))
+    _drive(plant, 30)
+    y, x, L = plant.outputs(), plant.x, plant.layout
+    R = quat_to_rot(np.array(x[L.quat]))
+    fd = FastDynamics(plant.chain, plant.params.g)
+    tk = fd.tool_kinematics(R.ravel().tolist(), x[L.p], x[L.q], x[L.xi])
+    np.testing.assert_allclose([y["euler.phi"], y["euler.theta"], y["euler.psi"]], rot_to_euler(R), atol=1e-14)
+    RE = np.reshape(tk["R"], (3, 3))
+    eul_E = rot_to_euler(RE)
+    np.testing.assert_allclose([y[f"ee.euler.{k}"] for k in ("phi", "theta", "psi")], eul_E, atol=1e-14)
+    assert [y[f"ee.p.{k}"] for k in "xyz"] == tk["p"] and [y[f"ee.v.{k}"] for k in "xyz"] == tk["v"]
+    # Euler rates: omega_E (E axes) = T(Theta)^-1 dTheta/dt, eq. (13) inverted
+    phi, th = eul_E[0], eul_E[1]
+    Tinv = np.array([[1.0, 0.0, -math.sin(th)], [0.0, math.cos(phi), math.sin(phi) * math.cos(th)],
+                     [0.0, -math.sin(phi), math.cos(phi) * math.cos(th)]])
+    rates = [y[f"ee.euler_rate.{k}"] for k in ("phi", "theta", "psi")]
+    np.testing.assert_allclose(Tinv @ rates, tk["omega_E"], atol=1e-13)
+    assert y["energy"] == fd.energy(x[L.p], R.ravel().tolist(), x[L.q], x[L.xi])
+    assert [y[f"rotor.f{i}"] for i in range(1, 5)] == plant.thrust
+
+
+@pytest.mark.parametrize("lag", [0.0, 0.02])
+def test_generated_step_is_the_scalar_step_on_floats(lag):
+    """The RK4 kernel against rk4_substep run on floats with FastDynamics: bit for bit."""
+    p = params(**MOVING, **{"rotor.tau_m": lag, "solver.h_max": 4e-4})
+    traced, on_floats = PlantModel(p), PlantModel(p, dynamics=FastDynamics(arm_chain(p), p.g))
+    assert _drive(traced, 40) == _drive(on_floats, 40)
+    assert traced.x == on_floats.x and traced.thrust == on_floats.thrust
+
+
+@pytest.mark.skipif(not HAVE_CC, reason="no C compiler on this machine")
+def test_c_and_python_plant_kernels_agree_bit_for_bit():
+    p = params(**MOVING, **{"rotor.tau_m": 0.02})
+    c, py = PlantModel(p, backend="c"), PlantModel(p, backend="python")
+    assert c.kernels.backend == "c" and py.kernels.backend == "python"
+    a, b = _drive(c, 200), _drive(py, 200)
+    assert np.array_equal(np.array(a).view(np.int64), np.array(b).view(np.int64))
+
+
+def test_other_parameters_use_the_same_kernels_and_match_the_readable_model():
+    from uavarm_core.dynamics import ReferenceDynamics
+
+    base = PlantModel(params(**MOVING))
+    p = params(**MOVING, **{"payload.m": 0.25, "arm.l1": 0.22, "arm.c1": 0.1, "arm.m2": 0.14,
+                            "body.I.zz": 0.026, "drag.rot.y": 0.0, "g": 9.80665})
+    plant = PlantModel(p)
+    assert plant.kernels is base.kernels  # traced once for the structure
+    fresh = codegen.KernelLibrary(plant_kernels(plant.constants, p.g, plant._cp), tag="test-fresh-plant")
+    consts = {"chain": plant.constants.vector(p.g), "plant": plant._cp}
+    step_fresh = fresh.bind("rk4_force", **consts)
+    u_vec = [*plant.rotors.wrench(plant.rotors.command(BUSY_U[:4]))] * 3 + BUSY_U[4:] + [0.8, -0.4, 0.1, 0.2, -0.1, 0.3, 1e-3]
+    assert step_fresh(plant.x, u_vec) == plant._rk4_force(plant.x, u_vec)
+    slow = PlantModel(p, dynamics=ReferenceDynamics(plant.chain, p.g))
+    _drive(plant, 50)
+    _drive(slow, 50)
+    np.testing.assert_allclose(plant.x, slow.x, rtol=0, atol=1e-12)
+
+
+def _three_joint_chain(p, x_offset=0.0):
+    c = arm_chain(p)
+    wrist = Link(offset=np.array([x_offset, 0.0, -0.1]), axis=np.array([0.0, 0.0, 1.0]), mass=0.05,
+                 com=np.array([0.0, 0.0, -0.03]), inertia=np.diag([2e-5, 2e-5, 1e-5]), name="wrist")
+    return Chain(body_mass=c.body_mass, body_inertia=c.body_inertia, links=c.links + (wrist,),
+                 tool=np.array([0.0, 0.0, -0.05]), payload_mass=c.payload_mass)
+
+
+def test_a_three_joint_plant_steps_and_names_its_joints():
+    from uavarm_core.dynamics import ReferenceDynamics
+
+    p = params(**MOVING)
+    chain = _three_joint_chain(p)
+    plant = PlantModel(p, chain=chain)
+    assert plant.output_names[16:22] == ("q1", "q2", "q3", "dq1", "dq2", "dq3")
+    slow = PlantModel(p, chain=chain, dynamics=ReferenceDynamics(chain, p.g))
+    u = BUSY_U + [0.01]
+    for _ in range(40):
+        plant.step(1e-3, u, (0.5, 0.0, 0.0))
+        slow.step(1e-3, u, (0.5, 0.0, 0.0))
+    np.testing.assert_allclose(plant.x, slow.x, rtol=0, atol=1e-12)
+    assert len(plant.output_vector()) == len(plant.output_names) == len(signals.PLANT_OUTPUTS) + 2
+
+
+def test_kernels_of_another_structure_are_traced_again():
+    p = params(**MOVING)
+    shipped = plant_library(PlantModel(p).constants, p.g, PlantModel(p)._cp)
+    # the wrist off the arm's axis: a nonzero where the default chain has a zero
+    moved = PlantModel(p, chain=_three_joint_chain(p, x_offset=0.02), kernels=shipped)
+    assert moved.kernel_origin == "traced" and "joints" in moved.kernel_note
+    two = arm_chain(p)
+    bent = Chain(body_mass=two.body_mass, body_inertia=two.body_inertia,
+                 links=(two.links[0], Link(offset=np.array([0.01, 0.0, -p.arm.l1]), axis=two.links[1].axis,
+                                           mass=two.links[1].mass, com=two.links[1].com,
+                                           inertia=two.links[1].inertia, name="tilt")),
+                 tool=two.tool, payload_mass=two.payload_mass)
+    plant = PlantModel(p, chain=bent, kernels=shipped)
+    assert plant.kernel_origin == "traced" and "traced for a zero" in plant.kernel_note
+    assert PlantModel(p, kernels=shipped).kernel_origin == "given"
+    ref = PlantModel(p, chain=bent, dynamics=FastDynamics(bent, p.g))
+    assert _drive(plant, 20) == _drive(ref, 20)
+
+
+def test_python_kernels_without_a_compiler(monkeypatch, tmp_path):
+    monkeypatch.setenv("UAVARM_CACHE", str(tmp_path))
+    monkeypatch.setattr(codegen, "find_compiler", lambda: None)
+    p = params(**MOVING)
+    c = PlantModel(p)  # from the in-process library (C when this machine has a compiler)
+    lib = codegen.KernelLibrary(plant_kernels(c.constants, p.g, c._cp), tag="test-nocc-plant", backend="auto")
+    assert lib.backend == "python"
+    py = PlantModel(p, kernels=lib)
+    assert py.kernel_origin == "given"
+    assert _drive(py, 30) == _drive(c, 30)

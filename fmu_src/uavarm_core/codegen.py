@@ -64,7 +64,7 @@ from pathlib import Path
 from . import scalar
 
 __all__ = [
-    "C_FLAGS", "CodegenError", "KernelLibrary", "KernelSource", "StructureError", "Sym", "Tracer",
+    "C_FLAGS", "CodegenError", "KernelLibrary", "KernelSource", "LibraryCache", "StructureError", "Sym", "Tracer",
     "backend_choice", "cache_dir", "find_compiler", "load_bundle", "write_bundle",
 ]
 
@@ -714,13 +714,18 @@ class KernelLibrary:
     """
 
     def __init__(self, sources, tag: str = "kernels", backend: str | None = None,
-                 prebuilt=None, compile: bool = True):
+                 prebuilt=None, compile: bool = True, *, texts=None):
+        sources = list(sources)
         self.sources = {s.name: s for s in sources}
-        if len(self.sources) != len(list(sources)):
+        if len(self.sources) != len(sources):
             raise CodegenError(f"library {tag}: two kernels with one name")
         self.tag = tag
-        self.c_text = _library_c(self.sources.values())
-        self.c_hash = _c_hash(self.c_text)
+        # texts: (c_hash, load) for a bundle, whose texts are read only when needed.
+        if texts is None:
+            self.c_hash = _c_hash(_library_c(sources))
+            self._load_text = self._joined_text
+        else:
+            self.c_hash, self._load_text = texts
         self._py_ns = None
         self._cdll = None
         self.reason = ""
@@ -738,6 +743,16 @@ class KernelLibrary:
                 raise
             self.backend, self.reason = "python", str(exc)
 
+    def _joined_text(self, kind: str) -> str:
+        if kind == "c":
+            return _library_c(self.sources.values())
+        return "\n\n".join(s.python for s in self.sources.values())
+
+    @property
+    def c_text(self) -> str:
+        """The C source of the library (one translation unit)."""
+        return self._load_text("c")
+
     def _load_c(self, prebuilt, may_compile):
         path = None
         if prebuilt is not None and Path(prebuilt).is_file():
@@ -747,7 +762,7 @@ class KernelLibrary:
             if not path.is_file():
                 if not may_compile:
                     raise CodegenError(f"library {self.tag}: no compiled object and compiling is off")
-                compile_shared(self.c_text, path)
+                compile_shared(self._load_text("c"), path)
         key = str(path.resolve())
         lib = _CDLLS.get(key)
         if lib is None:
@@ -758,10 +773,19 @@ class KernelLibrary:
             _CDLLS[key] = lib
         return lib
 
+    def accepts(self, constants: dict) -> bool:
+        """Whether every kernel serves these constant vectors (see :meth:`KernelSource.check_constants`)."""
+        try:
+            for src in self.sources.values():
+                src.check_constants({a: constants[a] for a, _ in src.constants if a in constants})
+        except StructureError:
+            return False
+        return True
+
     def python_namespace(self) -> dict:
         """The executed generated Python of all kernels (compiled on first use)."""
         if self._py_ns is None:
-            text = "\n\n".join(s.python for s in self.sources.values())
+            text = self._load_text("python")
             filename = f"<uavarm_core.codegen {self.tag} {self.c_hash}>"
             # Registered so that tracebacks and inspect show the generated lines.
             linecache.cache[filename] = (len(text), None, text.splitlines(True), filename)
@@ -806,6 +830,34 @@ class KernelLibrary:
         return _bind_c(getattr(self._cdll, name), src, consts)
 
 
+class LibraryCache:
+    """Kernel libraries traced in this process, found again for new constant values.
+
+    :meth:`get` returns the first library of a group (e.g. one chain's joint count and axes and
+    one backend) that accepts the constants: a kernel traced with a nonzero value serves a zero
+    there too, so a parameter sweep traces once per structure.
+    """
+
+    def __init__(self):
+        self._groups: dict = {}
+
+    def get(self, group, constants: dict, build) -> KernelLibrary:
+        """The cached library of ``group`` that accepts ``constants``, else ``build()`` (kept)."""
+        libs = self._groups.setdefault(group, [])
+        for lib in libs:
+            if lib.accepts(constants):
+                return lib
+        lib = build()
+        libs.append(lib)
+        return lib
+
+    def __len__(self) -> int:
+        return sum(len(v) for v in self._groups.values())
+
+    def clear(self) -> None:
+        self._groups.clear()
+
+
 def _bind_c(cfn, src: KernelSource, consts: dict):
     """A Python closure that fills the input buffers, calls ``cfn`` and reads the outputs."""
     cfn.restype = None
@@ -842,9 +894,9 @@ def _bind_c(cfn, src: KernelSource, consts: dict):
 # ---------------------------------------------------------------------------------------------
 
 def write_bundle(folder, name: str, sources, compile: bool = True) -> dict:
-    """Write the library ``name`` to ``folder``: ``<name>.json`` (the sources and signatures),
-    ``<name>.c``, ``<name>.py`` (for reading; the JSON is what is loaded) and, when ``compile``
-    and a compiler is found, ``<name>.so`` (the platform's suffix).
+    """Write the library ``name`` to ``folder``: ``<name>.json`` (signatures and structure of
+    the kernels), ``<name>.py`` (their Python, the fallback), ``<name>.c`` and, when
+    ``compile`` and a compiler is found, ``<name>.so`` (the platform's suffix).
 
     Returns
     -------
@@ -855,18 +907,27 @@ def write_bundle(folder, name: str, sources, compile: bool = True) -> dict:
     folder.mkdir(parents=True, exist_ok=True)
     sources = list(sources)
     c_text = _library_c(sources)
+    py_text = "\n\n".join(s.python for s in sources)
+    meta = []
+    for s in sources:
+        d = s.to_json()
+        del d["python"], d["c"]
+        meta.append(d)
     manifest = {"format": FORMAT, "name": name, "c_hash": _c_hash(c_text),
-                "kernels": [s.to_json() for s in sources]}
-    files = [f"{name}.json", f"{name}.c", f"{name}.py"]
-    (folder / files[0]).write_text(json.dumps(manifest, sort_keys=True) + "\n", encoding="utf-8")
-    (folder / files[1]).write_text(c_text, encoding="utf-8")
-    (folder / files[2]).write_text(
-        f'"""Generated by uavarm_core.codegen: the Python kernels of {name} (fallback)."""\n\n'
-        + "\n\n".join(s.python for s in sources), encoding="utf-8")
+                "python_hash": hashlib.sha256(py_text.encode("utf-8")).hexdigest()[:24],
+                "kernels": meta}
+    files = [f"{name}.json", f"{name}.py", f"{name}.c"]
+    (folder / files[0]).write_text(json.dumps(manifest, sort_keys=True, indent=1) + "\n", encoding="utf-8")
+    (folder / files[1]).write_text(py_text, encoding="utf-8")
+    (folder / files[2]).write_text(c_text, encoding="utf-8")
     compiled, reason = False, ""
     if compile:
         try:
-            compile_shared(c_text, folder / f"{name}{_so_suffix()}")
+            # Through the compile cache: rebuilding unchanged kernels costs a copy.
+            cached = cache_dir() / f"{name}-{manifest['c_hash']}{_so_suffix()}"
+            if not cached.is_file():
+                compile_shared(c_text, cached)
+            shutil.copyfile(cached, folder / f"{name}{_so_suffix()}")
             files.append(f"{name}{_so_suffix()}")
             compiled = True
         except CodegenError as exc:
@@ -876,17 +937,26 @@ def write_bundle(folder, name: str, sources, compile: bool = True) -> dict:
     return {"files": files, "compiled": compiled, "reason": reason}
 
 
+_BUNDLES: dict = {}
+
+
 def load_bundle(folder, name: str, backend: str | None = None) -> KernelLibrary:
-    """The library ``name`` written by :func:`write_bundle` into ``folder``: its shipped object
-    when present (never compiled here unless it is missing and a compiler is found), else the
-    Python kernels.
+    """The library ``name`` written by :func:`write_bundle` into ``folder`` (loaded once per
+    process): its shipped object when present and loadable, else the Python kernels (compiled
+    into :func:`cache_dir` only when the object is missing and a compiler is found). The
+    kernel texts are read only when needed (the Python on the first Python kernel).
 
     Raises
     ------
     CodegenError
-        The manifest is missing or of another format.
+        The manifest is missing, of another format, or the texts do not match it.
     """
-    folder = Path(folder)
+    folder = Path(folder).resolve()
+    want = backend or backend_choice()
+    key = (str(folder), name, want)
+    lib = _BUNDLES.get(key)
+    if lib is not None:
+        return lib
     path = folder / f"{name}.json"
     try:
         manifest = json.loads(path.read_text(encoding="utf-8"))
@@ -895,9 +965,21 @@ def load_bundle(folder, name: str, backend: str | None = None) -> KernelLibrary:
     if manifest.get("format") != FORMAT:
         raise CodegenError(f"kernel bundle {path} has format {manifest.get('format')!r}, "
                            f"this code reads {FORMAT}")
-    sources = [KernelSource.from_json(d) for d in manifest["kernels"]]
-    lib = KernelLibrary(sources, tag=name, backend=backend,
-                        prebuilt=folder / f"{name}{_so_suffix()}")
-    if lib.c_hash != manifest["c_hash"]:
-        raise CodegenError(f"kernel bundle {path}: sources do not match their hash")
+    sources = [KernelSource.from_json({**d, "python": None, "c": None}) for d in manifest["kernels"]]
+
+    def load_text(kind):
+        f = folder / f"{name}.{'c' if kind == 'c' else 'py'}"
+        try:
+            text = f.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise CodegenError(f"kernel bundle {folder}: {exc}") from exc
+        got = (_c_hash(text) if kind == "c"
+               else hashlib.sha256(text.encode("utf-8")).hexdigest()[:24])
+        if got != manifest["c_hash" if kind == "c" else "python_hash"]:
+            raise CodegenError(f"kernel bundle {f}: the text does not match its manifest")
+        return text
+
+    lib = KernelLibrary(sources, tag=name, backend=want, prebuilt=folder / f"{name}{_so_suffix()}",
+                        texts=(manifest["c_hash"], load_text))
+    _BUNDLES[key] = lib
     return lib

@@ -736,21 +736,18 @@ def dynamics_kernels(K: ChainConstants, g: float) -> list:
     return out
 
 
-# Kernel libraries by (chain structure, backend): a chain of a known structure is not traced
-# (nor compiled) again in this process, whatever its numbers.
-_LIBRARIES: dict = {}
+# Kernel libraries traced in this process: a chain of a known structure is not traced (nor
+# compiled) again, whatever its numbers.
+_LIBRARIES = codegen.LibraryCache()
 
 
 def dynamics_library(K: ChainConstants, g: float, backend: str | None = None):
     """The :class:`uavarm_core.codegen.KernelLibrary` of :func:`dynamics_kernels` for the
     structure of ``K`` (traced on first use, then cached in the process)."""
     want = backend or codegen.backend_choice()
-    key = (K.structure(g), want)
-    lib = _LIBRARIES.get(key)
-    if lib is None:
-        lib = codegen.KernelLibrary(dynamics_kernels(K, g), tag=f"fastdyn-n{K.n}", backend=want)
-        _LIBRARIES[key] = lib
-    return lib
+    group = (K.n, tuple(tuple(a) for a in K.axis), want)
+    return _LIBRARIES.get(group, {"chain": K.vector(g)}, lambda: codegen.KernelLibrary(
+        dynamics_kernels(K, g), tag=f"fastdyn-n{K.n}", backend=want))
 
 
 class FastDynamics:

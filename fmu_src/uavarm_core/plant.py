@@ -267,8 +267,8 @@ def plant_kernels(K: ChainConstants, g: float, cp) -> list:
     return out
 
 
-# Plant kernel libraries by (structure, backend), traced once per process.
-_LIBRARIES: dict = {}
+# Plant kernel libraries traced in this process (one per chain structure and backend).
+_LIBRARIES = codegen.LibraryCache()
 
 
 def plant_library(K: ChainConstants, g: float, cp, backend: str | None = None):
@@ -276,12 +276,9 @@ def plant_library(K: ChainConstants, g: float, cp, backend: str | None = None):
     structure of ``K`` and ``cp`` (traced on first use in the process, compiled objects cached
     on disk)."""
     want = backend or codegen.backend_choice()
-    key = (K.structure(g), tuple(v == 0.0 for v in cp), want)
-    lib = _LIBRARIES.get(key)
-    if lib is None:
-        lib = codegen.KernelLibrary(plant_kernels(K, g, cp), tag=f"plant-n{K.n}", backend=want)
-        _LIBRARIES[key] = lib
-    return lib
+    group = (K.n, tuple(tuple(a) for a in K.axis), want)
+    return _LIBRARIES.get(group, {"chain": K.vector(g), "plant": list(cp)}, lambda: codegen.KernelLibrary(
+        plant_kernels(K, g, cp), tag=f"plant-n{K.n}", backend=want))
 
 
 def shipped_kernels() -> dict:

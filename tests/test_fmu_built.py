@@ -128,7 +128,7 @@ def test_plant_ships_its_kernels_and_the_others_none(built):
     expected = {"resources/kernels/plant.json", "resources/kernels/plant.py", "resources/kernels/plant.c"}
     assert expected <= names
     assert ("resources/kernels/plant.so" in names) is compiled
-    assert [k["name"] for k in manifest["kernels"]] == ["rk4_free", "rk4_force", "outputs"]
+    assert [k["name"] for k in manifest["kernels"]] == ["step_free", "step_force", "outputs"]
     for name in ("UAVARMController", "UAVARMReference"):
         assert built[name].kernels == ()
 

@@ -252,11 +252,12 @@ def test_other_parameters_use_the_same_kernels_and_match_the_readable_model():
                             "body.I.zz": 0.026, "drag.rot.y": 0.0, "g": 9.80665})
     plant = PlantModel(p)
     assert plant.kernels is base.kernels  # traced once for the structure
-    fresh = codegen.KernelLibrary(plant_kernels(plant.constants, p.g, plant._cp), tag="test-fresh-plant")
-    consts = {"chain": plant.constants.vector(p.g), "plant": plant._cp}
-    step_fresh = fresh.bind("rk4_force", **consts)
-    u_vec = [*plant.rotors.wrench(plant.rotors.command(BUSY_U[:4]))] * 3 + BUSY_U[4:] + [0.8, -0.4, 0.1, 0.2, -0.1, 0.3, 1e-3]
-    assert step_fresh(plant.x, u_vec) == plant._rk4_force(plant.x, u_vec)
+    fresh = codegen.KernelLibrary(plant_kernels(plant.constants, p.g, plant._cp, plant._rc), tag="test-fresh-plant")
+    consts = {"chain": plant.constants.vector(p.g), "plant": plant._cp, "rotor": plant._rc}
+    step_fresh = fresh.bind("step_force", **consts)
+    c = BUSY_U + [0.8, -0.4, 0.1, 0.2, -0.1, 0.3, 1e-3, 0.0, 0.0, 0.0]
+    s = plant.x + plant.thrust
+    assert step_fresh(s, c) == plant._step_force(s, c)
     slow = PlantModel(p, dynamics=ReferenceDynamics(plant.chain, p.g))
     _drive(plant, 50)
     _drive(slow, 50)
@@ -289,7 +290,8 @@ def test_a_three_joint_plant_steps_and_names_its_joints():
 
 def test_kernels_of_another_structure_are_traced_again():
     p = params(**MOVING)
-    shipped = plant_library(PlantModel(p).constants, p.g, PlantModel(p)._cp)
+    ref = PlantModel(p)
+    shipped = plant_library(ref.constants, p.g, ref._cp, ref._rc)
     # the wrist off the arm's axis: a nonzero where the default chain has a zero
     moved = PlantModel(p, chain=_three_joint_chain(p, x_offset=0.02), kernels=shipped)
     assert moved.kernel_origin == "traced" and "joints" in moved.kernel_note
@@ -311,7 +313,8 @@ def test_python_kernels_without_a_compiler(monkeypatch, tmp_path):
     monkeypatch.setattr(codegen, "find_compiler", lambda: None)
     p = params(**MOVING)
     c = PlantModel(p)  # from the in-process library (C when this machine has a compiler)
-    lib = codegen.KernelLibrary(plant_kernels(c.constants, p.g, c._cp), tag="test-nocc-plant", backend="auto")
+    lib = codegen.KernelLibrary(plant_kernels(c.constants, p.g, c._cp, c._rc), tag="test-nocc-plant",
+                                backend="auto")
     assert lib.backend == "python"
     py = PlantModel(p, kernels=lib)
     assert py.kernel_origin == "given"

@@ -29,7 +29,7 @@ from .chain import Chain, arm_chain
 from .fastdyn import ChainConstants, FastDynamics, articulated_body_accel, energy_rec, tool_kinematics_rec
 from .params import PlantParams, validate_plant_params
 from .rotation import euler_to_quat
-from .rotors import RotorSet
+from .rotors import RotorSet, command_rec, lag_rec, wrench_rec
 
 # Validity envelope of the model: beyond these the rigid-body model (and the integrator's
 # step) no longer describe a flying arm, so the step ends with an error instead of going on.
@@ -214,25 +214,84 @@ def output_names(n: int) -> tuple[str, ...]:
 
 
 def _plant_constants(params: PlantParams) -> list:
+    """``cp`` of :func:`plant_substep`: drag, joint friction and the joint torque limit."""
     d = params.drag
-    return [d.lin.x, d.lin.y, d.lin.z, d.rot.x, d.rot.y, d.rot.z, params.arm.friction]
+    return [d.lin.x, d.lin.y, d.lin.z, d.rot.x, d.rot.y, d.rot.z, params.arm.friction, params.arm.tau_max]
 
 
 def _step_input_layout(n: int):
-    """Slices of the sub-step kernel's input vector ``u``:
-    ``[w0 (4), w_mid (4), w_end (4), tau_joint (n), wind (3), f_ext (3), h]``."""
-    return (slice(0, 4), slice(4, 8), slice(8, 12), slice(12, 12 + n), slice(12 + n, 15 + n),
-            slice(15 + n, 18 + n), 18 + n)
+    """Slices and indices of :func:`plant_substep`'s input vector ``c``: ``[u (4 + n),
+    wind (3), f_ext (3), h, decay over h/2, decay over h, lagged (1.0 or 0.0)]``."""
+    return (slice(0, 4 + n), slice(4 + n, 7 + n), slice(7 + n, 10 + n), 10 + n, 11 + n, 12 + n, 13 + n)
 
 
-def plant_kernels(K: ChainConstants, g: float, cp) -> list:
-    """Trace the plant's kernels for the structure of ``K`` (and the zeros of ``cp``).
+# Entries of plant_substep's result after the state and the thrusts: what the validity check reads.
+N_ENVELOPE = 5
 
-    ``rk4_free(x, u)`` and ``rk4_force(x, u)`` (without and with the tool force) give the state
-    after one :func:`rk4_substep`, ``u`` laid out as :func:`_step_input_layout`;
-    ``outputs(s)`` gives :func:`output_vector_rec` of ``s = x + thrust``. Constant vectors:
-    ``chain`` (:meth:`ChainConstants.vector`) and ``plant`` (drag and friction, as ``cp`` of
-    :func:`plant_derivative`).
+
+def plant_substep(accel, cp, rc, layout: StateLayout, s, c):
+    """One internal step of the plant: rotors, joint torque limits and :func:`rk4_substep`.
+
+    Parameters
+    ----------
+    accel : callable
+        ``accel(R, q, xi, tau, f_ext) -> dxi/dt``.
+    cp : sequence of 8 scalars
+        ``cp`` of :func:`plant_derivative` and then ``arm.tau_max`` (N.m).
+    rc : sequence of 33 scalars
+        :meth:`RotorSet.constants`: ``A``, ``A^-1`` (row-major) and ``rotor.f_max`` (N).
+    layout : StateLayout
+    s : sequence of ``layout.size + 4`` scalars
+        The state and the four motor thrusts [N] at the start of the step.
+    c : sequence of ``14 + n`` scalars
+        Laid out as :func:`_step_input_layout`: the commanded ``u`` (saturated here), wind [m/s]
+        and tool force [N] in W, the step ``h`` [s], the motor lag's decay factors
+        ``exp(-h / (2 tau_m))`` and ``exp(-h / tau_m)``, and 1.0 if the motors lag (else the
+        commanded thrusts act at once).
+
+    Returns
+    -------
+    list of ``layout.size + 4 + N_ENVELOPE`` scalars
+        The state and thrusts after the step, then the body speed [m/s], body rate [rad/s],
+        distance from the origin [m], largest joint rate [rad/s] and the sum of squares of the
+        state (not finite when the state is not).
+    """
+    size = layout.size
+    x, thrust = list(s[:size]), list(s[size:size + 4])
+    su, sw, sf, ih, ihalf, ifull, ilag = _step_input_layout(layout.n)
+    u, wind, f_ext, h = c[su], c[sw], c[sf], c[ih]
+    A, A_inv = [rc[0:4], rc[4:8], rc[8:12], rc[12:16]], [rc[16:20], rc[20:24], rc[24:28], rc[28:32]]
+    f_cmd = command_rec(A_inv, rc[32], u[:4])
+    tm = cp[7]
+    tau_joint = [scalar.clamp(t, -tm, tm) for t in u[4:]]
+    lagged = c[ilag] > 0.5
+    th0 = [scalar.select(lagged, f, fc) for f, fc in zip(thrust, f_cmd)]
+    th_mid = [scalar.select(lagged, f, fc) for f, fc in zip(lag_rec(thrust, f_cmd, c[ihalf]), f_cmd)]
+    th_end = [scalar.select(lagged, f, fc) for f, fc in zip(lag_rec(thrust, f_cmd, c[ifull]), f_cmd)]
+
+    def deriv(xs, w):
+        return plant_derivative(accel, cp, layout, xs, w, tau_joint, wind, f_ext)
+
+    xn = rk4_substep(deriv, x, wrench_rec(A, th0), wrench_rec(A, th_mid), wrench_rec(A, th_end), h)
+    v, w, p, dq = xn[layout.v], xn[layout.omega], xn[layout.p], xn[layout.dq]
+    jrate = 0.0
+    for d in dq:
+        jrate = scalar.fmax(jrate, scalar.fabs(d))
+    sumsq = 0.0
+    for e in xn:
+        sumsq = sumsq + e * e
+    return xn + th_end + [scalar.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]),
+                          scalar.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]),
+                          scalar.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]), jrate, sumsq]
+
+
+def plant_kernels(K: ChainConstants, g: float, cp, rc) -> list:
+    """Trace the plant's kernels for the structure of ``K`` (and the zeros of ``cp``, ``rc``).
+
+    ``step_free(s, c)`` and ``step_force(s, c)`` (without and with the tool force) are
+    :func:`plant_substep`; ``outputs(s)`` is :func:`output_vector_rec` of ``s = x + thrust``.
+    Constant vectors: ``chain`` (:meth:`ChainConstants.vector`), ``plant`` (``cp``) and
+    ``rotor`` (``rc``).
 
     Returns
     -------
@@ -240,27 +299,22 @@ def plant_kernels(K: ChainConstants, g: float, cp) -> list:
     """
     n = K.n
     layout = StateLayout(n)
-    sw0, swm, swe, stj, swind, sf, ih = _step_input_layout(n)
-    consts = [("chain", None), ("plant", None)]
+    consts = [("chain", None), ("plant", None), ("rotor", None)]
     out = []
-    for name, with_force in (("rk4_free", False), ("rk4_force", True)):
+    for name, with_force in (("step_free", False), ("step_force", True)):
         tr = codegen.Tracer()
         Ks, gs = K.traced(tr, g)
-        cps = tr.constants("plant", cp)
-        x, u = tr.inputs("x", layout.size), tr.inputs("u", 19 + n)
-        tau_joint, wind, f_ext = u[stj], u[swind], u[sf]
+        cps, rcs = tr.constants("plant", cp), tr.constants("rotor", rc)
+        s, c = tr.inputs("s", layout.size + 4), tr.inputs("c", 14 + n)
 
         def accel(R, q, xi, tau, F, Ks=Ks, gs=gs, with_force=with_force):
             return articulated_body_accel(Ks, gs, R, q, xi, tau, F if with_force else None)
 
-        def deriv(xs, w, cps=cps, accel=accel, tau_joint=tau_joint, wind=wind, f_ext=f_ext):
-            return plant_derivative(accel, cps, layout, xs, w, tau_joint, wind, f_ext)
-
-        xn = rk4_substep(deriv, x, u[sw0], u[swm], u[swe], u[ih])
-        out.append(tr.kernel(name, [("x", x), ("u", u)], xn, consts))
+        out.append(tr.kernel(name, [("s", s), ("c", c)], plant_substep(accel, cps, rcs, layout, s, c), consts))
     tr = codegen.Tracer()
     Ks, gs = K.traced(tr, g)
     tr.constants("plant", cp)
+    tr.constants("rotor", rc)
     s = tr.inputs("s", layout.size + 4)
     y = output_vector_rec(Ks, gs, layout, s[:layout.size], s[layout.size:])
     out.append(tr.kernel("outputs", [("s", s)], y, consts))
@@ -271,21 +325,24 @@ def plant_kernels(K: ChainConstants, g: float, cp) -> list:
 _LIBRARIES = codegen.LibraryCache()
 
 
-def plant_library(K: ChainConstants, g: float, cp, backend: str | None = None):
+def plant_library(K: ChainConstants, g: float, cp, rc, backend: str | None = None):
     """The :class:`uavarm_core.codegen.KernelLibrary` of :func:`plant_kernels` for the
-    structure of ``K`` and ``cp`` (traced on first use in the process, compiled objects cached
-    on disk)."""
+    structure of ``K``, ``cp`` and ``rc`` (traced on first use in the process, compiled objects
+    cached on disk)."""
     want = backend or codegen.backend_choice()
     group = (K.n, tuple(tuple(a) for a in K.axis), want)
-    return _LIBRARIES.get(group, {"chain": K.vector(g), "plant": list(cp)}, lambda: codegen.KernelLibrary(
-        plant_kernels(K, g, cp), tag=f"plant-n{K.n}", backend=want))
+    consts = {"chain": K.vector(g), "plant": list(cp), "rotor": list(rc)}
+    return _LIBRARIES.get(group, consts, lambda: codegen.KernelLibrary(
+        plant_kernels(K, g, cp, rc), tag=f"plant-n{K.n}", backend=want))
 
 
 def shipped_kernels() -> dict:
     """The kernel libraries a plant FMU ships (``build_fmu``): ``{"plant": sources}`` for the
     default parameters' chain structure."""
     p = PlantParams()
-    return {"plant": plant_kernels(ChainConstants(arm_chain(p)), p.g, _plant_constants(p))}
+    r = p.rotor
+    return {"plant": plant_kernels(ChainConstants(arm_chain(p)), p.g, _plant_constants(p),
+                                   RotorSet(r.L, r.kappa, r.f_max, r.tau_m).constants())}
 
 
 class PlantModel:
@@ -324,7 +381,10 @@ class PlantModel:
         self.output_names = output_names(self.chain.n)
         self.constants = ChainConstants(self.chain)
         g = float(params.g)
-        consts = {"chain": self.constants.vector(g), "plant": _plant_constants(params)}
+        r = params.rotor
+        self.rotors = RotorSet(r.L, r.kappa, r.f_max, r.tau_m)
+        consts = {"chain": self.constants.vector(g), "plant": _plant_constants(params),
+                  "rotor": self.rotors.constants()}
         self.kernel_origin, self.kernel_note = "traced", ""
         lib = None
         if kernels is not None:
@@ -334,23 +394,20 @@ class PlantModel:
             except (codegen.StructureError, codegen.CodegenError) as exc:
                 self.kernel_note = str(exc)
         if lib is None:
-            lib = plant_library(self.constants, g, consts["plant"], backend)
+            lib = plant_library(self.constants, g, consts["plant"], consts["rotor"], backend)
             bound = self._bind(lib, consts)
         self.kernels = lib
-        self._rk4_free, self._rk4_force, self._outputs = bound
+        self._step_free, self._step_force, self._outputs = bound
         self._fast = None
         self.dyn = dynamics
-        r = params.rotor
-        self.rotors = RotorSet(r.L, r.kappa, r.f_max, r.tau_m)
-        self._cp = consts["plant"]
-        self._tau_max = params.arm.tau_max
+        self._cp, self._rc = consts["plant"], consts["rotor"]
         self.reset()
 
     def _bind(self, lib, consts):
         if lib.sources["outputs"].inputs != (("s", self.layout.size + 4),):
             raise codegen.StructureError(f"the kernels are for another number of joints "
                                          f"than {self.chain.n}")
-        return tuple(lib.bind(k, **consts) for k in ("rk4_free", "rk4_force", "outputs"))
+        return tuple(lib.bind(k, **consts) for k in ("step_free", "step_force", "outputs"))
 
     @property
     def fast(self) -> FastDynamics:
@@ -418,47 +475,36 @@ class PlantModel:
             Non-finite input or step, or a state leaving the validity envelope.
         """
         n = self.chain.n
-        if len(u) != 4 + n:
-            raise PlantError(f"u has {len(u)} entries, expected {4 + n}")
-        # Plain floats from here on: numpy scalars would slow every operation of the step.
-        u = [float(v) for v in u]
-        wind = [float(v) for v in wind]
-        f_ext = [float(v) for v in f_ext]
-        if len(wind) != 3 or len(f_ext) != 3:
-            raise PlantError(f"wind and f_ext need 3 entries each, got {len(wind)} and {len(f_ext)}")
+        if len(u) != 4 + n or len(wind) != 3 or len(f_ext) != 3:
+            raise PlantError(f"u, wind and f_ext have {len(u)}, {len(wind)} and {len(f_ext)} "
+                             f"entries, expected {4 + n}, 3 and 3")
+        # Plain floats: numpy scalars would slow every operation of the Python kernels.
+        c = [*map(float, u), *map(float, wind), *map(float, f_ext)]
         dt = float(dt)
-        if not all(math.isfinite(v) for v in u + wind + f_ext + [dt]):
+        total = sum(c) + dt
+        if not math.isfinite(total) and not all(math.isfinite(v) for v in c + [dt]):
             raise PlantError(f"non-finite input at t = {self.t:.6g} s")
         if dt <= 0.0:
             raise PlantError(f"step size {dt!r} must be positive")
-        f_cmd = self.rotors.command(u[:4])
-        tm = self._tau_max
-        tau_joint = [min(max(t, -tm), tm) for t in u[4:]]
         nsub = max(1, math.ceil(dt / self.params.solver.h_max - 1e-9))
         h = dt / nsub
-        x, thrust = self.x, self.thrust
-        lag, wrench = self.rotors.lag, self.rotors.wrench
-        lagged = self.rotors.tau_m > 0.0
-        if not lagged:  # ideal motors: one wrench for the whole step
-            w0 = w_mid = w_end = wrench(f_cmd)
-            th_end = f_cmd
+        rotors = self.rotors
+        c += [h, rotors.decay(0.5 * h), rotors.decay(h), 1.0 if rotors.tau_m > 0.0 else 0.0]
         if self.dyn is None:
-            kernel = self._rk4_force if (f_ext[0] or f_ext[1] or f_ext[2]) else self._rk4_free
-            rest = tau_joint + wind + f_ext + [h]
+            run = self._step_force if (c[7 + n] or c[8 + n] or c[9 + n]) else self._step_free
         else:
-            def deriv(xs, w):
-                return self.derivative(xs, w, tau_joint, wind, f_ext)
+            def run(s, c, accel=self.dyn.accel):
+                return plant_substep(accel, self._cp, self._rc, self.layout, s, c)
+        size = self.layout.size
+        s = self.x + self.thrust
         for k in range(nsub):
-            if lagged:
-                th_end = lag(thrust, f_cmd, h)
-                w0, w_mid, w_end = wrench(thrust), wrench(lag(thrust, f_cmd, 0.5 * h)), wrench(th_end)
-            if self.dyn is None:
-                x = kernel(x, [*w0, *w_mid, *w_end, *rest])
-            else:
-                x = rk4_substep(deriv, x, w0, w_mid, w_end, h)
-            thrust = th_end
-            self._check_state(x, self.t + (k + 1) * h)
-        self.x, self.thrust = x, list(thrust)
+            r = run(s, c)
+            speed, rate, dist, jrate, sumsq = r[size + 4:]
+            if not (speed <= MAX_SPEED and rate <= MAX_BODY_RATE and jrate <= MAX_JOINT_RATE
+                    and dist <= MAX_DISTANCE and sumsq < math.inf):
+                self._check_state(r[:size], self.t + (k + 1) * h)  # raises (or a false alarm)
+            s = r[:size + 4]
+        self.x, self.thrust = s[:size], s[size:]
         self.t = self.t + dt
 
     def _check_state(self, x, t: float) -> None:

@@ -3,12 +3,18 @@
 X layout: rotor i at ``L [cos a_i, sin a_i, 0]`` in B with ``a = 45, 135, 225, 315 deg`` and spin
 ``s = +1, -1, +1, -1`` (+1 counter-clockwise seen from above); thrust ``f_i`` along +z_B and drag
 torque ``-s_i kappa f_i`` about z_B.
+
+The allocation, the clamp and the lag are written once on scalars (:func:`command_rec`,
+:func:`wrench_rec`, :func:`lag_rec`): :class:`RotorSet` runs them on floats, and the plant's
+generated step traces them with the allocation matrices as run-time constants.
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
+
+from . import scalar
 
 ROTOR_ANGLES = tuple(math.radians(a) for a in (45.0, 135.0, 225.0, 315.0))
 ROTOR_SPIN = (1.0, -1.0, 1.0, -1.0)
@@ -21,6 +27,23 @@ def allocation_matrix(L: float, kappa: float) -> np.ndarray:
         # r_i x (f_i z_B) = L f_i [sin a_i, -cos a_i, 0]
         A[:, i] = [1.0, L * math.sin(a), -L * math.cos(a), -s * kappa]
     return A
+
+
+def command_rec(A_inv, f_max, wrench):
+    """Rotor thrusts ``clamp(A^-1 wrench, 0, f_max)`` (``A_inv`` 4 rows of 4 scalars)."""
+    return [scalar.clamp(row[0] * wrench[0] + row[1] * wrench[1] + row[2] * wrench[2] + row[3] * wrench[3],
+                         0.0, f_max) for row in A_inv]
+
+
+def wrench_rec(A, thrusts):
+    """``[f, tau_x, tau_y, tau_z] = A thrusts`` (``A`` 4 rows of 4 scalars)."""
+    f1, f2, f3, f4 = thrusts
+    return [row[0] * f1 + row[1] * f2 + row[2] * f3 + row[3] * f4 for row in A]
+
+
+def lag_rec(f_now, f_cmd, a):
+    """First-order response with the decay factor ``a = exp(-dt / tau_m)``: ``c + (f - c) a``."""
+    return [c + (f - c) * a for f, c in zip(f_now, f_cmd)]
 
 
 class RotorSet:
@@ -46,22 +69,25 @@ class RotorSet:
 
     def command(self, wrench) -> list[float]:
         """Rotor thrusts for a commanded ``[f, tau_x, tau_y, tau_z]``, each clamped to [0, f_max]."""
-        out = []
-        for row in self._A_inv:
-            fi = row[0] * wrench[0] + row[1] * wrench[1] + row[2] * wrench[2] + row[3] * wrench[3]
-            out.append(min(max(fi, 0.0), self.f_max))
-        return out
+        return command_rec(self._A_inv, self.f_max, wrench)
 
     def wrench(self, thrusts) -> tuple[float, float, float, float]:
         """``[f, tau_x, tau_y, tau_z]`` produced by rotor thrusts."""
-        (a0, a1, a2, a3), (b0, b1, b2, b3), (c0, c1, c2, c3), (d0, d1, d2, d3) = self._A
-        f1, f2, f3, f4 = thrusts
-        return (a0 * f1 + a1 * f2 + a2 * f3 + a3 * f4, b0 * f1 + b1 * f2 + b2 * f3 + b3 * f4,
-                c0 * f1 + c1 * f2 + c2 * f3 + c3 * f4, d0 * f1 + d1 * f2 + d2 * f3 + d3 * f4)
+        return tuple(wrench_rec(self._A, thrusts))
+
+    def decay(self, dt: float) -> float:
+        """The lag's decay factor over ``dt`` [s], ``exp(-dt / tau_m)`` (0 for ideal motors)."""
+        if self.tau_m <= 0.0:
+            return 0.0
+        return math.exp(-dt / self.tau_m)
 
     def lag(self, f_now, f_cmd, dt: float) -> list[float]:
         """Motor thrusts ``dt`` after ``f_now`` with ``f_cmd`` held (exact first-order response)."""
         if self.tau_m <= 0.0:
             return list(f_cmd)
-        a = math.exp(-dt / self.tau_m)
-        return [c + (f - c) * a for f, c in zip(f_now, f_cmd)]
+        return lag_rec(f_now, f_cmd, self.decay(dt))
+
+    def constants(self) -> list[float]:
+        """``[A (16, row-major), A^-1 (16, row-major), f_max]``: the rotors' run-time constants
+        of the plant's generated step."""
+        return [v for row in self._A for v in row] + [v for row in self._A_inv for v in row] + [self.f_max]

@@ -1,18 +1,27 @@
 """Microseconds per call of the forward dynamics, the plant's per-step outputs and the
-controller's model terms.
+controller's model terms, and the cost of the generated kernels in aba units.
 
 Compares :class:`uavarm_core.fastdyn.FastDynamics` (plain floats, compiled ABA) with the numpy
 reference :mod:`uavarm_core.dynamics` and with Pinocchio's ``aba`` (C++) on the same state, and
 each of the controller's model terms (mass matrix, non-linear effects, gravity, CoM, tool
-point, EE terms) with the numpy function it replaces. Prints tables; asserts nothing (speed is
-measured, never asserted). On a loaded machine every figure grows; compare within a table.
+point, EE terms) with the numpy function it replaces. Then the generated kernels
+(:mod:`uavarm_core.codegen`), C next to Python, in microseconds and in aba units (the time of
+Pinocchio's ``aba`` on the default arm, measured in the same process): ``accel``, one plant
+sub-step, the plant's outputs, one 1 ms plant step, and the plant step for n = 2, 3, 4, 6, 8
+joints. With ``--instantiate`` it builds the plant FMU and times instantiation to the end of
+``exitInitializationMode`` through FMPy, for the first instance in a fresh process and for
+later ones. Prints tables; asserts nothing (speed is measured, never asserted). On a loaded
+machine every figure grows; compare within a table, and read the aba units.
 
-    /tmp/venv/bin/python benchmarks/bench_dynamics.py [--joints N ...] [--repeat R]
+    python benchmarks/bench_dynamics.py [--joints N ...] [--repeat R] [--instantiate]
 """
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
 import sys
+import tempfile
 import time
 import timeit
 from pathlib import Path
@@ -26,7 +35,9 @@ import pinocchio as pin  # noqa: E402
 from uavarm_core import dynamics as dyn  # noqa: E402
 from uavarm_core.chain import Chain, Link, arm_chain  # noqa: E402
 from uavarm_core.fastdyn import FastDynamics  # noqa: E402
-from uavarm_core.params import ModelParams  # noqa: E402
+from uavarm_core import codegen  # noqa: E402
+from uavarm_core.params import ModelParams, PlantParams  # noqa: E402
+from uavarm_core.plant import PlantModel  # noqa: E402
 from uavarm_core.rotation import euler_to_rot  # noqa: E402
 
 G = 9.81
@@ -194,17 +205,142 @@ def bench_model_terms(chain: Chain, fd: FastDynamics, R, p, q, xi, repeat: int) 
     return out
 
 
+def aligned_chain(n: int) -> Chain:
+    """An n-joint arm like the default one: axes alternating x and y, links hanging along -z,
+    diagonal inertias (the structural zeros the kernels fold)."""
+    p = ModelParams()
+    a = p.arm
+    axes = (np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    links = []
+    for i in range(n):
+        links.append(Link(np.array([0.0, 0.0, -(a.d0 if i == 0 else a.l1)]), axes[i % 2], a.m1,
+                          np.array([0.0, 0.0, -a.c1]), np.diag([a.I1.xx, a.I1.yy, a.I1.zz]), f"j{i + 1}"))
+    return Chain(p.body.m, np.diag([p.body.I.xx, p.body.I.yy, p.body.I.zz]), tuple(links),
+                 np.array([0.0, 0.0, -a.l2]), 0.0)
+
+
+def aba_unit(repeat: int) -> float:
+    """Microseconds of Pinocchio's ``aba`` on the default arm: the unit of the kernel tables."""
+    chain = arm_chain(ModelParams())
+    model = pinocchio_model(chain, G)
+    data = model.createData()
+    rng = np.random.default_rng(3)
+    R = euler_to_rot(rng.normal(scale=0.3, size=3))
+    qp = np.concatenate([np.zeros(3), pin.Quaternion(R).coeffs(), rng.normal(size=2)])
+    xi, tau = rng.normal(size=8), rng.normal(size=8)
+    return best_us(lambda: pin.aba(model, data, qp, xi, tau), repeat)
+
+
+def _busy_plant(chain: Chain, backend: str) -> tuple[PlantModel, list, list]:
+    p = PlantParams()
+    plant = PlantModel(p, chain=chain, backend=backend)
+    plant.x[plant.layout.xi] = [0.2, -0.1, 0.05, 0.5, -0.3, 0.2] + [0.5] * chain.n  # moving
+    u = [1.2 * chain.total_mass * p.g, 0.01, -0.01, 0.002] + [0.05] * chain.n
+    return plant, u, [1.0, -0.5, 0.0]
+
+
+def bench_kernels(repeat: int, unit: float) -> None:
+    """The generated kernels, C next to Python, in us and aba units."""
+    have_c = codegen.find_compiler() is not None
+    backends = ["c", "python"] if have_c else ["python"]
+    chain = arm_chain(ModelParams())
+    rng = np.random.default_rng(1)
+    Rt = tuple(euler_to_rot(np.array([0.3, -0.2, 1.0])).ravel().tolist())
+    qt, xit, taut = rng.uniform(-1, 1, 2).tolist(), rng.normal(size=8).tolist(), rng.normal(size=8).tolist()
+    rows = []
+    for b in backends:
+        fd = FastDynamics(chain, G, backend=b)
+        rows.append((f"FastDynamics.accel [{b}]", best_us(lambda: fd.accel(Rt, qt, xit, taut), repeat)))
+    for b in backends:
+        plant, u, wind = _busy_plant(chain, b)
+        s = plant.x + plant.thrust
+        c = u + wind + [0.0, 0.0, 0.0, 1e-3, 0.0, 0.0, 0.0]
+        rows.append((f"plant sub-step kernel (4 x ABA, rotors, RK4) [{b}]", best_us(lambda: plant._step_free(s, c), repeat)))
+        rows.append((f"plant outputs kernel (all 37 outputs) [{b}]", best_us(plant.output_vector, repeat)))
+        rows.append((f"PlantModel.step, 1 ms [{b}]", best_us(lambda: plant.step(1e-3, u, wind), repeat)))
+    print(f"\ngenerated kernels, default arm (aba unit: pinocchio.aba = {unit:.2f} us)"
+          + ("" if have_c else "; no C compiler: Python kernels only"))
+    width = max(len(r[0]) for r in rows)
+    print(f"  {'call':<{width}}  {'us/call':>9}  {'aba units':>9}")
+    for name, us in rows:
+        print(f"  {name:<{width}}  {us:9.2f}  {us / unit:9.1f}")
+
+    print("\nplant step (1 ms, one sub-step) by number of joints, arms like the default one:")
+    print(f"  {'n':>2}  " + "  ".join(f"{b + ' us':>9}  {'aba':>6}" for b in backends) + "  trace+compile s")
+    for n in (2, 3, 4, 6, 8):
+        cells, first = [], None
+        for b in backends:
+            t0 = time.perf_counter()
+            plant, u, wind = _busy_plant(aligned_chain(n), b)
+            first = time.perf_counter() - t0 if first is None else first
+            us = best_us(lambda: plant.step(1e-3, u, wind), repeat)
+            cells.append(f"{us:9.2f}  {us / unit:6.1f}")
+        print(f"  {n:>2}  " + "  ".join(cells) + f"  {first:15.2f}")
+
+
+def _time_instantiation(fmu: str, repeat: int) -> dict:
+    """In this (fresh) process: the first instance of ``fmu`` and later ones, with the aba unit."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    md = read_model_description(fmu)
+    unzip = extract(fmu)
+
+    def instantiate(name):
+        t0 = time.perf_counter()
+        f = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName=name)
+        f.instantiate()
+        f.setupExperiment(startTime=0.0)
+        f.enterInitializationMode()
+        f.exitInitializationMode()
+        dt = time.perf_counter() - t0
+        f.terminate()
+        f.freeInstance()
+        return dt * 1e6
+
+    first = instantiate("first")
+    later = min(instantiate(f"i{k}") for k in range(10))
+    return {"first_us": first, "later_us": later, "aba_us": aba_unit(repeat)}
+
+
+def bench_instantiation(repeat: int) -> None:
+    from build_fmu.build import build_one
+
+    with tempfile.TemporaryDirectory() as tmp:
+        built = build_one("UAVARMPlant", tmp)
+        print(f"\nplant FMU instantiate to end of exitInitializationMode (FMPy; kernels shipped: "
+              f"{', '.join(f'{b} compiled' if c else f'{b} Python only' for b, c in built.kernels)}):")
+        for run in range(3):
+            out = subprocess.run([sys.executable, __file__, "--_time-instantiate", str(built.path),
+                                  "--repeat", str(repeat)], capture_output=True, text=True, check=True)
+            r = json.loads(out.stdout.strip().splitlines()[-1])
+            a = r["aba_us"]
+            print(f"  fresh process {run + 1}: first instance {r['first_us'] / 1e3:7.1f} ms = "
+                  f"{r['first_us'] / a:7.0f} aba units; later instances {r['later_us'] / 1e3:6.2f} ms = "
+                  f"{r['later_us'] / a:6.0f} aba units (aba {a:.2f} us)")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--joints", type=int, nargs="*", default=[6],
                     help="also time generic unaligned arms with these joint counts")
     ap.add_argument("--repeat", type=int, default=7, help="timeit repeats (best is reported)")
+    ap.add_argument("--instantiate", action="store_true",
+                    help="build the plant FMU and time its instantiation through FMPy")
+    ap.add_argument("--_time-instantiate", dest="time_instantiate", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.time_instantiate:
+        print(json.dumps(_time_instantiation(args.time_instantiate, args.repeat)))
+        return
     print(f"Python {sys.version.split()[0]}, numpy {np.__version__}, pinocchio {pin.__version__}; "
-          f"best of {args.repeat}")
-    bench_chain("default arm (MODEL.md 2)", arm_chain(ModelParams()), args.repeat)
+          f"best of {args.repeat}; kernels: {codegen.backend_choice()}")
+    bench_chain("default arm", arm_chain(ModelParams()), args.repeat)
     for n in args.joints:
         bench_chain(f"generic {n}-joint arm, unaligned axes, payload", generic_chain(n), args.repeat)
+    bench_kernels(args.repeat, aba_unit(args.repeat))
+    if args.instantiate:
+        bench_instantiation(args.repeat)
 
 
 if __name__ == "__main__":

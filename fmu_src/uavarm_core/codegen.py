@@ -53,6 +53,7 @@ import json
 import linecache
 import math
 import os
+import re
 import shutil
 import struct
 import subprocess
@@ -71,6 +72,7 @@ __all__ = [
 # Inlined single-use subexpressions nest at most this deep in the Python text before being
 # given a local name (CPython's parser refuses more than 200 nested parentheses).
 _MAX_INLINE_DEPTH = 24
+_TOKEN = re.compile("\x00([0-9]+)\x01")
 # -ffp-contract=off: without it the compiler fuses a*b + c into one rounding and the bits change.
 C_FLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-fast-math")
 # Bumped when the emitted text or the calling convention changes (part of the cache key).
@@ -447,9 +449,19 @@ class Tracer:
         lines.append(f"{indent[4:]}def {name}({', '.join(a for a, _ in sig_in)}):")
         for aname, size in sig_in:
             lines.append(f"{indent}{_unpack_names(aname, size)} = {aname}")
+        # First pass: statements whose named operands are tokens; names are given after, so that
+        # a local is reused once its value is dead (fewer than 256 locals avoid EXTENDED_ARG on
+        # every access and keep the frame small: the large kernels run about twice as fast).
+        stmts: list[tuple[int | None, str, list[int]]] = []  # (target uid, expression, used uids)
+        used: dict[int, list[int]] = {}  # uid -> named uids inside its (inlined) expression
+
+        def token(uid):
+            return f"\x00{uid}\x01"
+
         for s in self._ordered(live):
             if s.op == "in":
                 ref[s.uid] = (s.name, 0)
+                used[s.uid] = []
                 continue
             ops = [operand(x) for x in s.args]
             depth = max(d for _, d in ops) + 1
@@ -462,19 +474,45 @@ class Tracer:
                 expr = f"({e[1]} if {e[0]} else {e[2]})"
             else:
                 expr = f"({e[0]} {s.op} {e[1]})"
+            inner = [u for x in s.args if isinstance(x, Sym) for u in used[x.uid]]
             if live.get(s.uid, 0) > 1 or depth > _MAX_INLINE_DEPTH:
-                local = f"t{s.uid}"
-                lines.append(f"{indent}{local} = {expr}")
-                ref[s.uid] = (local, 0)
+                stmts.append((s.uid, expr, inner))
+                ref[s.uid] = (token(s.uid), 0)
+                used[s.uid] = [s.uid]
             else:
                 ref[s.uid] = (expr, depth)
+                used[s.uid] = inner
         outs = [operand(o)[0] for o in outputs]
+        stmts.append((None, ", ".join(outs), [u for o in outputs if isinstance(o, Sym) for u in used[o.uid]]))
+        last = {}
+        for i, (_, _, uses) in enumerate(stmts):
+            for u in uses:
+                last[u] = i
+        names: dict[int, str] = {}
+        free: list[str] = []
+        n_names = 0
+        body = []
+        for i, (target, expr, uses) in enumerate(stmts):
+            text = _TOKEN.sub(lambda m: names[int(m.group(1))], expr)
+            for u in dict.fromkeys(uses):  # dead after this statement: the name is free again
+                if last[u] == i:
+                    free.append(names[u])
+            if target is None:
+                body.append(text)
+                break
+            if free:
+                names[target] = free.pop()
+            else:
+                names[target] = f"t{n_names}"
+                n_names += 1
+            lines.append(f"{indent}{names[target]} = {text}")
+        outs_text = body[0]
         if ret == "scalar":
-            lines.append(f"{indent}return {outs[0]}")
+            lines.append(f"{indent}return {outs_text}")
         elif ret == "pack":
-            lines.append(f"{indent}return _pack{len(outs)}(" + ", ".join(outs) + ")")
+            lines.append(f"{indent}return _pack{len(outs)}({outs_text})")
         else:
-            lines.append(f"{indent}return [" + ", ".join(outs) + "]")
+            lines.append(f"{indent}return [{outs_text}]")
         if sig_c:
             lines.append(f"    return {name}")
         return "\n".join(lines) + "\n"

@@ -28,8 +28,7 @@ def main(argv=None) -> int:
     start = time.perf_counter()
     try:
         built = build_all(args.out, args.only, report=lambda f: print(
-            f"{f.path}  {f.n_variables} variables, core {f.core_module}, {f.seconds:.1f} s"
-            + (f"; {f.kernel_note}" if f.kernel_note else ""), flush=True))
+            f"{f.path}  {f.n_variables} variables, core {f.core_module}, {f.seconds:.1f} s", flush=True))
     except BuildError as exc:
         print(f"build_fmu: {exc}", file=sys.stderr)
         return 1

@@ -15,8 +15,8 @@ traces them, compiles each library with the system C compiler
 (:func:`uavarm_core.codegen.write_bundle`) and puts it in ``resources/kernels/``: the shared
 object (for the build machine's platform, linux64 here), the C, the generated Python (the
 fallback where the object cannot be loaded) and a manifest. Without a C compiler (or with
-``UAVARM_KERNELS=python``) only the Python kernels are shipped, and :attr:`BuiltFmu.kernels`
-says so.
+``UAVARM_KERNELS=python``) only the Python kernels are shipped, :attr:`BuiltFmu.kernels` says
+so and a :class:`PythonKernelsWarning` is issued.
 """
 from __future__ import annotations
 
@@ -27,6 +27,7 @@ import shutil
 import sys
 import tempfile
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Optional, Union
@@ -39,6 +40,7 @@ from .packaging import (build_slave_fmu, build_stamp, bytecode_resources, patch_
 __all__ = [
     "BuildError",
     "BuiltFmu",
+    "PythonKernelsWarning",
     "CORE_DIR",
     "DEFAULT_OUT",
     "FMU_NAMES",
@@ -85,6 +87,11 @@ _BUNDLED = {"uavarm_core", "uavarm_boot", "pythonfmu"}
 
 class BuildError(RuntimeError):
     """An FMU could not be built; the message names the FMU and the reason."""
+
+
+class PythonKernelsWarning(UserWarning):
+    """An FMU was built with its generated Python kernels only (no C compiler, or
+    ``UAVARM_KERNELS=python``): it works the same, its steps are slower."""
 
 
 @dataclass(frozen=True)
@@ -266,6 +273,8 @@ def build_one(name: str, out_dir: PathLike = DEFAULT_OUT) -> BuiltFmu:
         raise
     except Exception as exc:
         raise BuildError(f"{name}: {type(exc).__name__}: {exc}") from exc
+    if kernel_note:
+        warnings.warn(f"{name}: {kernel_note}", PythonKernelsWarning, stacklevel=2)
     return BuiltFmu(name, target.resolve(), build_id, len(spec.variables), time.perf_counter() - start,
                     kernels, kernel_note)
 

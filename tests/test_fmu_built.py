@@ -524,3 +524,35 @@ def test_three_fmus_side_by_side_match_the_core_loop(built, opened):
     assert np.ptp(got[:, 0]) > 1e-3  # the EE moved with the step
     modules = {f.core_module for f in built.values()}
     assert modules <= set(sys.modules)
+
+
+def test_plant_built_without_a_compiler_ships_working_python_kernels(tmp_path, monkeypatch):
+    """The no-compiler path: only the Python kernels shipped; loaded where no compiler is
+    found either, they step as the core does. (The FMU itself is not opened here: it has the
+    session's build id, so this process would run the session FMU's already loaded modules.)"""
+    from build_fmu.build import PythonKernelsWarning, build_one
+    from uavarm_core import codegen
+
+    monkeypatch.setenv("UAVARM_KERNELS", "python")
+    with pytest.warns(PythonKernelsWarning, match="Python kernels only"):
+        fmu = build_one("UAVARMPlant", tmp_path / "dist")
+    assert fmu.kernels == (("plant", False),)
+    with zipfile.ZipFile(fmu.path) as zf:
+        names = [n for n in zf.namelist() if n.startswith("resources/kernels/")]
+        zf.extractall(tmp_path / "unzipped", names)
+    assert sorted(names) == ["resources/kernels/plant.c", "resources/kernels/plant.json",
+                             "resources/kernels/plant.py"]
+    monkeypatch.setenv("UAVARM_KERNELS", "auto")
+    monkeypatch.setenv("UAVARM_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(codegen, "find_compiler", lambda: None)
+    lib = codegen.load_bundle(tmp_path / "unzipped" / "resources" / "kernels", "plant")
+    assert lib.backend == "python" and "no C compiler" in lib.reason
+    p = PlantParams()
+    p.payload.m = 0.1
+    shipped, ref = PlantModel(p, kernels=lib), PlantModel(p)
+    assert shipped.kernel_origin == "given"
+    u = [17.0, 0.01, 0.0, -0.002, 0.03, 0.0]
+    for _ in range(20):
+        shipped.step(1e-3, u, (0.5, 0.0, 0.0), (0.0, 0.1, 0.0))
+        ref.step(1e-3, u, (0.5, 0.0, 0.0), (0.0, 0.1, 0.0))
+    assert shipped.output_vector() == ref.output_vector()

@@ -1,4 +1,4 @@
-"""UAVARMPlant: the flying arm as an FMI 2.0 co-simulation slave (MODEL.md section 5).
+"""UAVARMPlant: the flying arm as an FMI 2.0 co-simulation slave (docs/model.md, FMU interfaces).
 
 A thin adapter of ``uavarm_core.plant.PlantModel``: inputs are held over a communication step,
 the core integrates on sub-steps of at most ``solver.h_max`` landing on the communication point,
@@ -25,20 +25,23 @@ boot = uavarm_boot.load_bundled(__file__, "uavarm_boot")  # this FMU's own copy
 core = boot.load_bundled(__file__, "uavarm_core", submodules=("codegen", "fmi_support", "params", "plant"))
 fmi = core.fmi_support
 
-KERNEL_DIR = Path(__file__).resolve().parent / "kernels"
 KERNEL_BUNDLE = "plant"
 
 
-def shipped_kernels():
-    """``(library, note)``: this FMU's shipped plant kernels (None without them) and why not."""
-    if not (KERNEL_DIR / f"{KERNEL_BUNDLE}.json").is_file():
+def shipped_kernels(resources):
+    """``(library, note)``: the plant kernels shipped in ``<resources>/kernels`` (None without
+    them) and why they cannot be used (empty if they can).
+
+    The folder is this instance's: a host may have unpacked the same FMU before, loaded these
+    modules from there and deleted that folder since (FMPy's ``simulate_fmu`` does).
+    """
+    folder = Path(resources) / "kernels"
+    if not (folder / f"{KERNEL_BUNDLE}.json").is_file():
         return None, ""
     try:
-        return core.codegen.load_bundle(KERNEL_DIR, KERNEL_BUNDLE), ""
+        return core.codegen.load_bundle(folder, KERNEL_BUNDLE), ""
     except core.codegen.CodegenError as exc:
         return None, f"the shipped plant kernels cannot be used ({exc}); traced again"
-
-_NAN = float("nan")
 
 
 class UAVARMPlant(boot.CoreSlave):
@@ -52,7 +55,7 @@ class UAVARMPlant(boot.CoreSlave):
 
     def _build_model(self, report=False):
         values = self.param_values()
-        kernels, note = shipped_kernels()
+        kernels, note = shipped_kernels(self.resources or Path(__file__).resolve().parent)
         model = core.plant.PlantModel(copy.deepcopy(self.params), kernels=kernels)
         model.t = self._t0  # the core counts time only for its messages
         if report:

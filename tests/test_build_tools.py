@@ -430,3 +430,58 @@ def test_refused_step_is_discard_and_instance_survives(built, tmp_path):
     finally:
         assert fmu.terminate() == 0
         fmu.freeInstance()
+
+
+# ---------------------------------------------------------------------------------------------
+# Bytecode shipped in an FMU
+# ---------------------------------------------------------------------------------------------
+
+def test_bytecode_resources_are_hash_checked_pycs_that_python_loads(tmp_path):
+    import importlib.util
+    import marshal
+
+    from build_fmu.packaging import bytecode_resources
+
+    fmu = tmp_path / "toy.fmu"
+    sources = {"resources/toy_slave.py": b"X = 6 * 7\n",
+               "resources/pkg/mod.py": b"from __future__ import annotations\nY: int = 3\n"}
+    with zipfile.ZipFile(fmu, "w") as zf:
+        for name, data in sources.items():
+            zf.writestr(name, data)
+        zf.writestr("resources/data.csv", b"a,b\n")
+    out = bytecode_resources(fmu, renames={"toy_slave.py": "toy_slave__id.py"},
+                             extra_sources={"pkg/_build_id.py": b"BUILD_ID = 'id'\n"})
+    tag = sys.implementation.cache_tag
+    assert set(out) == {f"__pycache__/toy_slave__id.{tag}.pyc", f"pkg/__pycache__/mod.{tag}.pyc",
+                        f"pkg/__pycache__/_build_id.{tag}.pyc"}
+    pyc = out[f"pkg/__pycache__/mod.{tag}.pyc"]
+    assert pyc[:4] == importlib.util.MAGIC_NUMBER and pyc[4:8] == (3).to_bytes(4, "little")
+    assert pyc[8:16] == importlib.util.source_hash(sources["resources/pkg/mod.py"])
+    ns = {}
+    exec(marshal.loads(pyc[16:]), ns)
+    assert ns["Y"] == 3
+    # Python itself takes it: beside its source, the loader uses the pyc whatever the file times.
+    (tmp_path / "u" / "pkg" / "__pycache__").mkdir(parents=True)
+    (tmp_path / "u" / "pkg" / "mod.py").write_bytes(sources["resources/pkg/mod.py"])
+    # (a probe: the header of the real pyc, the code of another source, to see which one runs)
+    probe = pyc[:16] + marshal.dumps(compile("Y = 99\n", "mod.py", "exec"))
+    (tmp_path / "u" / "pkg" / "__pycache__" / f"mod.{tag}.pyc").write_bytes(probe)
+    loader = importlib.machinery.SourceFileLoader("mod_probe", str(tmp_path / "u" / "pkg" / "mod.py"))
+    ns = {}
+    exec(loader.get_code("mod_probe"), ns)
+    assert ns["Y"] == 99
+    # an edited source no longer matches its pyc: Python compiles the source instead
+    (tmp_path / "u" / "pkg" / "mod.py").write_bytes(b"Y = 4\n")
+    ns = {}
+    exec(loader.get_code("mod_probe"), ns)
+    assert ns["Y"] == 4
+
+
+def test_bytecode_resources_name_a_source_that_does_not_compile(tmp_path):
+    from build_fmu.packaging import bytecode_resources
+
+    fmu = tmp_path / "bad.fmu"
+    with zipfile.ZipFile(fmu, "w") as zf:
+        zf.writestr("resources/broken.py", b"def f(:\n")
+    with pytest.raises(PackagingError, match="broken.py does not compile"):
+        bytecode_resources(fmu)

@@ -169,8 +169,6 @@ class Sym(scalar.Traced):
     def __ge__(self, o):
         return self.tr.compare(">=", self, o)
 
-    __hash__ = None  # == is not overloaded, but a Sym is no dictionary key either
-
     def call(self, fn: str, *args, _binary: bool = False):
         if _binary:
             return self.tr.call(fn, *args)

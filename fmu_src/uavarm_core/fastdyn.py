@@ -760,6 +760,15 @@ class FastDynamics:
         Any number of revolute joints, any unit axes and offsets, optional point payload.
     g : float, [m/s2]
         Gravity acceleration along world -z.
+    backend : {"auto", "c", "python"}, optional
+        Of the kernels (:class:`uavarm_core.codegen.KernelLibrary`); default ``UAVARM_KERNELS``.
+
+    Attributes
+    ----------
+    library : uavarm_core.codegen.KernelLibrary
+        The kernels, shared by every FastDynamics of the same chain structure in the process.
+    backend : str
+        ``"c"`` or ``"python"``: what runs.
 
     Notes
     -----

@@ -1,4 +1,4 @@
-"""Rotor allocation, thrust saturation and first-order motor lag (MODEL.md section 3, Rotors).
+"""Rotor allocation, thrust saturation and first-order motor lag (docs/model.md, Rotors).
 
 X layout: rotor i at ``L [cos a_i, sin a_i, 0]`` in B with ``a = 45, 135, 225, 315 deg`` and spin
 ``s = +1, -1, +1, -1`` (+1 counter-clockwise seen from above); thrust ``f_i`` along +z_B and drag

@@ -401,6 +401,7 @@ class PlantModel:
         self._fast = None
         self.dyn = dynamics
         self._cp, self._rc = consts["plant"], consts["rotor"]
+        self._tails = {}  # dt -> (sub-steps, [h, decay(h/2), decay(h), lagged]) of step
         self.reset()
 
     def _bind(self, lib, consts):
@@ -474,35 +475,37 @@ class PlantModel:
         PlantError
             Non-finite input or step, or a state leaving the validity envelope.
         """
-        n = self.chain.n
+        n, size = self.layout.n, self.layout.size
         if len(u) != 4 + n or len(wind) != 3 or len(f_ext) != 3:
             raise PlantError(f"u, wind and f_ext have {len(u)}, {len(wind)} and {len(f_ext)} "
                              f"entries, expected {4 + n}, 3 and 3")
         # Plain floats: numpy scalars would slow every operation of the Python kernels.
         c = [*map(float, u), *map(float, wind), *map(float, f_ext)]
         dt = float(dt)
-        total = sum(c) + dt
-        if not math.isfinite(total) and not all(math.isfinite(v) for v in c + [dt]):
+        if not math.isfinite(sum(c) + dt) and not all(math.isfinite(v) for v in c + [dt]):
             raise PlantError(f"non-finite input at t = {self.t:.6g} s")
         if dt <= 0.0:
             raise PlantError(f"step size {dt!r} must be positive")
-        nsub = max(1, math.ceil(dt / self.params.solver.h_max - 1e-9))
-        h = dt / nsub
-        rotors = self.rotors
-        c += [h, rotors.decay(0.5 * h), rotors.decay(h), 1.0 if rotors.tau_m > 0.0 else 0.0]
+        tail = self._tails.get(dt)
+        if tail is None:  # sub-steps and motor decay factors, the same for every step of this dt
+            nsub = max(1, math.ceil(dt / self.params.solver.h_max - 1e-9))
+            h = dt / nsub
+            r = self.rotors
+            tail = self._tails[dt] = (nsub, [h, r.decay(0.5 * h), r.decay(h), 1.0 if r.tau_m > 0.0 else 0.0])
+        nsub, rest = tail
+        c += rest
         if self.dyn is None:
             run = self._step_force if (c[7 + n] or c[8 + n] or c[9 + n]) else self._step_free
         else:
             def run(s, c, accel=self.dyn.accel):
                 return plant_substep(accel, self._cp, self._rc, self.layout, s, c)
-        size = self.layout.size
         s = self.x + self.thrust
         for k in range(nsub):
             r = run(s, c)
             speed, rate, dist, jrate, sumsq = r[size + 4:]
             if not (speed <= MAX_SPEED and rate <= MAX_BODY_RATE and jrate <= MAX_JOINT_RATE
                     and dist <= MAX_DISTANCE and sumsq < math.inf):
-                self._check_state(r[:size], self.t + (k + 1) * h)  # raises (or a false alarm)
+                self._check_state(r[:size], self.t + (k + 1) * rest[0])  # raises (or a false alarm)
             s = r[:size + 4]
         self.x, self.thrust = s[:size], s[size:]
         self.t = self.t + dt

@@ -48,7 +48,6 @@ same C library: the C kernel equals the Python kernel bit for bit (``tests/test_
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import json
 import linecache
 import math
@@ -56,9 +55,7 @@ import os
 import re
 import shutil
 import struct
-import subprocess
 import sys
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -687,8 +684,16 @@ def _library_c(sources) -> str:
             "#include <math.h>\n\n" + body)
 
 
+def _sha256(data: bytes = b""):
+    # Imported here: an FMU that loads shipped kernels hashes nothing (its first instance
+    # pays every import of the core).
+    import hashlib
+
+    return hashlib.sha256(data)
+
+
 def _c_hash(c_text: str) -> str:
-    h = hashlib.sha256()
+    h = _sha256()
     h.update(c_text.encode("utf-8") + b"\0" + " ".join(C_FLAGS).encode("utf-8"))
     return h.hexdigest()[:24]
 
@@ -701,6 +706,9 @@ def compile_shared(c_text: str, target: Path, compiler=None) -> Path:
     CodegenError
         No compiler, or the compiler failed (its output in the message).
     """
+    import subprocess  # only to compile (see _sha256)
+    import tempfile
+
     cc = compiler or find_compiler()
     if cc is None:
         raise CodegenError("no C compiler found (set CC, or install cc/gcc/clang)")
@@ -950,7 +958,7 @@ def write_bundle(folder, name: str, sources, compile: bool = True) -> dict:
         del d["python"], d["c"]
         meta.append(d)
     manifest = {"format": FORMAT, "name": name, "c_hash": _c_hash(c_text),
-                "python_hash": hashlib.sha256(py_text.encode("utf-8")).hexdigest()[:24],
+                "python_hash": _sha256(py_text.encode("utf-8")).hexdigest()[:24],
                 "kernels": meta}
     files = [f"{name}.json", f"{name}.py", f"{name}.c"]
     (folder / files[0]).write_text(json.dumps(manifest, sort_keys=True, indent=1) + "\n", encoding="utf-8")
@@ -1010,7 +1018,7 @@ def load_bundle(folder, name: str, backend: str | None = None) -> KernelLibrary:
         except OSError as exc:
             raise CodegenError(f"kernel bundle {folder}: {exc}") from exc
         got = (_c_hash(text) if kind == "c"
-               else hashlib.sha256(text.encode("utf-8")).hexdigest()[:24])
+               else _sha256(text.encode("utf-8")).hexdigest()[:24])
         if got != manifest["c_hash" if kind == "c" else "python_hash"]:
             raise CodegenError(f"kernel bundle {f}: the text does not match its manifest")
         return text

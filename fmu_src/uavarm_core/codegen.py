@@ -748,6 +748,9 @@ class KernelLibrary:
         and no compiler is needed then.
     compile : bool
         Whether a missing object may be compiled (into :func:`cache_dir`).
+    texts : (str, callable), optional
+        For sources without their texts (a bundle): the C hash and ``load(kind)`` giving the
+        library's ``"c"`` or ``"python"`` text when needed.
 
     Attributes
     ----------

@@ -6,6 +6,7 @@ this very process does not leak into them; the tests check that too.
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import sys
@@ -103,7 +104,64 @@ def test_archive_contents(built, name):
     assert "numpy>=1.24" in requirements and all(">=" in r for r in requirements)
     assert "resources/uavarm_boot.py" in names
     assert "resources/uavarm_core/data/waypoints_example.csv" in names
-    assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
+    # Bytecode only as hash-checked pycs of the shipped sources (no stale caches of the build).
+    pycs = {n for n in names if "__pycache__" in n or n.endswith(".pyc")}
+    sources = {n for n in names if n.endswith(".py") and not n.startswith("resources/kernels/")}
+    assert pycs and pycs == {"resources/" + importlib.util.cache_from_source(n[len("resources/"):], optimization="")
+                             for n in sources}
+    with zipfile.ZipFile(fmu.path) as zf:
+        for src in sources:
+            data = zf.read(src)
+            pyc = zf.read("resources/" + importlib.util.cache_from_source(src[len("resources/"):], optimization=""))
+            assert pyc[:4] == importlib.util.MAGIC_NUMBER and pyc[4:8] == (3).to_bytes(4, "little")
+            assert pyc[8:16] == importlib.util.source_hash(data), src
+
+
+def test_plant_ships_its_kernels_and_the_others_none(built):
+    from uavarm_core import codegen
+
+    compiled = codegen.find_compiler() is not None and codegen.backend_choice() != "python"
+    assert built["UAVARMPlant"].kernels == (("plant", compiled),)
+    with zipfile.ZipFile(built["UAVARMPlant"].path) as zf:
+        names = set(zf.namelist())
+        manifest = json.loads(zf.read("resources/kernels/plant.json"))
+    expected = {"resources/kernels/plant.json", "resources/kernels/plant.py", "resources/kernels/plant.c"}
+    assert expected <= names
+    assert ("resources/kernels/plant.so" in names) is compiled
+    assert [k["name"] for k in manifest["kernels"]] == ["step_free", "step_force", "outputs"]
+    for name in ("UAVARMController", "UAVARMReference"):
+        assert built[name].kernels == ()
+
+
+def test_plant_runs_the_shipped_kernels_for_other_parameters(built, opened):
+    """No trace at instantiation, and the shipped kernels serve non-default parameters: the
+    FMU's steps equal the core's bit for bit."""
+    from uavarm_core.paramtools import set_param
+
+    values = {"payload.m": 0.2, "arm.l1": 0.2, "arm.c1": 0.1, "body.m": 1.7, "drag.lin.z": 0.0}
+    inst = opened(built["UAVARMPlant"], "kernels")
+    inst.initialize(params=values)
+    core = built["UAVARMPlant"].core_module
+    plant_mod, codegen_mod = sys.modules[f"{core}.plant"], sys.modules[f"{core}.codegen"]
+    assert len(plant_mod._LIBRARIES) == 0  # nothing traced in the FMU's core
+    kernels = (Path(inst.unzip_dir) / "resources" / "kernels").resolve()
+    lib = codegen_mod._BUNDLES[(str(kernels), "plant", codegen_mod.backend_choice())]  # this instance's
+    compiled = codegen_mod.find_compiler() is not None and codegen_mod.backend_choice() != "python"
+    assert lib.backend == ("c" if compiled else "python")
+    assert not [m for _, m in inst.messages if "traced again" in m]
+    p = PlantParams()
+    for k, v in values.items():
+        set_param(p, k, v)
+    ref = PlantModel(p)
+    u = [20.0, 0.01, -0.02, 0.003, 0.05, -0.04]
+    wind, f_ext = [1.0, -0.5, 0.2], [0.3, 0.0, -0.2]
+    inst.set(dict(zip(U_NAMES, u)) | {"wind.x": 1.0, "wind.y": -0.5, "wind.z": 0.2,
+                                      "F_ext.x": 0.3, "F_ext.y": 0.0, "F_ext.z": -0.2})
+    for k in range(100):
+        inst.fmu.doStep(k * 1e-3, 1e-3)
+        ref.step(1e-3, u, wind, f_ext)
+    got = inst.get(PLANT_OUTPUTS)
+    assert got == ref.output_vector()
 
 
 def test_cli_runs_from_any_directory(tmp_path):
@@ -467,3 +525,35 @@ def test_three_fmus_side_by_side_match_the_core_loop(built, opened):
     assert np.ptp(got[:, 0]) > 1e-3  # the EE moved with the step
     modules = {f.core_module for f in built.values()}
     assert modules <= set(sys.modules)
+
+
+def test_plant_built_without_a_compiler_ships_working_python_kernels(tmp_path, monkeypatch):
+    """The no-compiler path: only the Python kernels shipped; loaded where no compiler is
+    found either, they step as the core does. (The FMU itself is not opened here: it has the
+    session's build id, so this process would run the session FMU's already loaded modules.)"""
+    from build_fmu.build import PythonKernelsWarning, build_one
+    from uavarm_core import codegen
+
+    monkeypatch.setenv("UAVARM_KERNELS", "python")
+    with pytest.warns(PythonKernelsWarning, match="Python kernels only"):
+        fmu = build_one("UAVARMPlant", tmp_path / "dist")
+    assert fmu.kernels == (("plant", False),)
+    with zipfile.ZipFile(fmu.path) as zf:
+        names = [n for n in zf.namelist() if n.startswith("resources/kernels/")]
+        zf.extractall(tmp_path / "unzipped", names)
+    assert sorted(names) == ["resources/kernels/plant.c", "resources/kernels/plant.json",
+                             "resources/kernels/plant.py"]
+    monkeypatch.setenv("UAVARM_KERNELS", "auto")
+    monkeypatch.setenv("UAVARM_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(codegen, "find_compiler", lambda: None)
+    lib = codegen.load_bundle(tmp_path / "unzipped" / "resources" / "kernels", "plant")
+    assert lib.backend == "python" and "no C compiler" in lib.reason
+    p = PlantParams()
+    p.payload.m = 0.1
+    shipped, ref = PlantModel(p, kernels=lib), PlantModel(p)
+    assert shipped.kernel_origin == "given"
+    u = [17.0, 0.01, 0.0, -0.002, 0.03, 0.0]
+    for _ in range(20):
+        shipped.step(1e-3, u, (0.5, 0.0, 0.0), (0.0, 0.1, 0.0))
+        ref.step(1e-3, u, (0.5, 0.0, 0.0), (0.0, 0.1, 0.0))
+    assert shipped.output_vector() == ref.output_vector()

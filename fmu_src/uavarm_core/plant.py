@@ -5,6 +5,17 @@ thrusts. One call of :meth:`PlantModel.step` integrates one communication step o
 sub-steps of at most ``solver.h_max`` that end exactly on the communication point, so the
 outputs at an instant do not depend on the communication step (for the same input signal).
 Inputs are held constant over a step (zero-order hold), as FMI co-simulation prescribes.
+
+The step is written once, on scalars (:func:`plant_derivative`, :func:`rk4_substep`,
+:func:`output_vector_rec`: plain float code with no numpy and no branch on data, the readable
+reference). It runs as generated kernels (:mod:`uavarm_core.codegen`): one call per RK4
+sub-step (four evaluations of the Articulated-Body Algorithm with drag, wind, friction and tool
+force, and the quaternion renormalised) and one call for all outputs. The kernels take the
+model's numbers (chain, ``g``, drag, friction) as run-time constants, so one trace serves every
+parameter value of a chain structure; they are bit for bit the scalar code run on floats. An FMU
+ships them compiled (``build_fmu``); a parameter set whose structure differs from the shipped
+one (a zero of the default chain made nonzero, see :meth:`ChainConstants.structure
+<uavarm_core.fastdyn.ChainConstants.structure>`) is traced again at initialization.
 """
 from __future__ import annotations
 
@@ -13,11 +24,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import codegen, scalar, signals
 from .chain import Chain, arm_chain
-from .fastdyn import FastDynamics
+from .fastdyn import ChainConstants, FastDynamics, articulated_body_accel, energy_rec, tool_kinematics_rec
 from .params import PlantParams, validate_plant_params
 from .rotation import euler_to_quat
-from .rotors import RotorSet
+from .rotors import RotorSet, command_rec, lag_rec, wrench_rec
 
 # Validity envelope of the model: beyond these the rigid-body model (and the integrator's
 # step) no longer describe a flying arm, so the step ends with an error instead of going on.
@@ -74,7 +86,7 @@ class StateLayout:
 
 
 def _quat_rot(qw, qx, qy, qz):
-    """Row-major R_WB of a unit quaternion, on floats."""
+    """Row-major R_WB of a unit quaternion, on scalars."""
     return (
         1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy),
         2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx),
@@ -83,8 +95,254 @@ def _quat_rot(qw, qx, qy, qz):
 
 
 def _euler_of(R):
-    """ZYX Euler angles of a row-major rotation (9 floats), as rotation.rot_to_euler."""
-    return (math.atan2(R[7], R[8]), -math.asin(max(-1.0, min(1.0, R[6]))), math.atan2(R[3], R[0]))
+    """ZYX Euler angles of a row-major rotation (9 scalars), as rotation.rot_to_euler."""
+    return (scalar.atan2(R[7], R[8]), -scalar.asin(scalar.clamp(R[6], -1.0, 1.0)),
+            scalar.atan2(R[3], R[0]))
+
+
+# ---------------------------------------------------------------------------------------------
+# The step and the outputs on scalars (floats, or traced into the kernels).
+# ---------------------------------------------------------------------------------------------
+
+def plant_derivative(accel, cp, layout: StateLayout, x, wrench, tau_joint, wind, f_ext):
+    """``dx/dt`` (eq. (1) solved for ``dxi/dt``, with ``dp/dt = R v_B``, ``dquat/dt``, ``dq``).
+
+    Parameters
+    ----------
+    accel : callable
+        ``accel(R, q, xi, tau, f_ext) -> dxi/dt`` (e.g. :meth:`FastDynamics.accel`).
+    cp : sequence of 7 scalars
+        ``[drag.lin.x, .y, .z (N.s/m), drag.rot.x, .y, .z (N.m.s/rad), arm.friction (N.m.s/rad)]``.
+    layout : StateLayout
+    x : sequence of ``layout.size`` scalars
+    wrench : 4 scalars, ``[f (N), tau_x, tau_y, tau_z (N.m)]`` from the rotors
+    tau_joint : n scalars, [N.m] (already clamped)
+    wind : 3 scalars, [m/s] in W
+    f_ext : 3 scalars, [N] in W at the tool point
+
+    Returns
+    -------
+    list of ``layout.size`` scalars
+    """
+    qw, qx, qy, qz = x[3], x[4], x[5], x[6]
+    R = _quat_rot(qw, qx, qy, qz)
+    q = x[layout.q]
+    xi = x[layout.xi]
+    vx, vy, vz, wx, wy, wz = xi[0], xi[1], xi[2], xi[3], xi[4], xi[5]
+    dq = xi[6:]
+    f, tx, ty, tz = wrench
+    # Drag acts on the air-relative velocity, wind taken to B: R^T wind.
+    ax = vx - (R[0] * wind[0] + R[3] * wind[1] + R[6] * wind[2])
+    ay = vy - (R[1] * wind[0] + R[4] * wind[1] + R[7] * wind[2])
+    az = vz - (R[2] * wind[0] + R[5] * wind[1] + R[8] * wind[2])
+    fr = cp[6]
+    tau = [
+        -cp[0] * ax, -cp[1] * ay, f - cp[2] * az,
+        tx - cp[3] * wx, ty - cp[4] * wy, tz - cp[5] * wz,
+    ] + [tau_joint[i] - fr * dq[i] for i in range(layout.n)]
+    dxi = accel(R, q, xi, tau, f_ext)
+    dp = [
+        R[0] * vx + R[1] * vy + R[2] * vz,
+        R[3] * vx + R[4] * vy + R[5] * vz,
+        R[6] * vx + R[7] * vy + R[8] * vz,
+    ]
+    dquat = [
+        -0.5 * (qx * wx + qy * wy + qz * wz),
+        0.5 * (qw * wx + qy * wz - qz * wy),
+        0.5 * (qw * wy + qz * wx - qx * wz),
+        0.5 * (qw * wz + qx * wy - qy * wx),
+    ]
+    return dp + dquat + list(dq) + list(dxi)
+
+
+def rk4_substep(deriv, x, w0, w_mid, w_end, h):
+    """One classical RK4 step of length ``h`` [s], then the quaternion back on the unit sphere.
+
+    ``deriv(x, wrench)`` is the derivative with the other inputs held; the rotor wrench is
+    ``w0`` at the start, ``w_mid`` at the midpoint and ``w_end`` at the end of the step.
+    """
+    k1 = deriv(x, w0)
+    x2 = [a + 0.5 * h * b for a, b in zip(x, k1)]
+    k2 = deriv(x2, w_mid)
+    x3 = [a + 0.5 * h * b for a, b in zip(x, k2)]
+    k3 = deriv(x3, w_mid)
+    x4 = [a + h * b for a, b in zip(x, k3)]
+    k4 = deriv(x4, w_end)
+    h6 = h / 6.0
+    x = [a + h6 * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
+    # Project back on the unit quaternions (RK4 drifts off them at O(h^5)). A zero or
+    # non-finite norm leaves a state that the validity check refuses.
+    qn = scalar.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
+    d = scalar.select(qn > 0.0, qn, 1.0)
+    x[3], x[4], x[5], x[6] = x[3] / d, x[4] / d, x[5] / d, x[6] / d
+    return x
+
+
+def output_vector_rec(K: ChainConstants, g, layout: StateLayout, x, thrust):
+    """All outputs at the state ``x`` with rotor thrusts ``thrust``, in the order of
+    :func:`output_names` (state, Euler angles, EE pose and rates, thrusts, energy)."""
+    qw, qx, qy, qz = x[3], x[4], x[5], x[6]
+    R = _quat_rot(qw, qx, qy, qz)
+    q, xi = x[layout.q], x[layout.xi]
+    tk = tool_kinematics_rec(K, R, x[layout.p], q, xi)
+    pE, vE, RE, wE = tk[0:3], tk[3:6], tk[6:15], tk[15:18]  # wE: EE angular velocity, E axes
+    eul_E = _euler_of(RE)
+    sp, cp = scalar.sin(eul_E[0]), scalar.cos(eul_E[0])
+    ct = scalar.cos(eul_E[1])
+    # |cos(theta_E)| floored, sign kept (copysign(max(|ct|, floor), ct)).
+    ct = scalar.select(scalar.fabs(ct) < EULER_COS_FLOOR,
+                       scalar.select(ct < 0.0, -EULER_COS_FLOOR, EULER_COS_FLOOR), ct)
+    tt = scalar.sin(eul_E[1]) / ct
+    rates = [
+        wE[0] + sp * tt * wE[1] + cp * tt * wE[2],
+        cp * wE[1] - sp * wE[2],
+        (sp * wE[1] + cp * wE[2]) / ct,
+    ]
+    energy = energy_rec(K, g, x[layout.p], R, q, xi)
+    return (list(x[layout.p]) + [qw, qx, qy, qz] + list(_euler_of(R)) + list(x[layout.v])
+            + list(x[layout.omega]) + list(q) + list(x[layout.dq]) + list(pE) + list(eul_E)
+            + list(vE) + rates + list(thrust) + [energy])
+
+
+def output_names(n: int) -> tuple[str, ...]:
+    """Names of :func:`output_vector_rec` for n joints: the plant FMU's outputs
+    (``signals.PLANT_OUTPUTS``) with its joint block for n joints."""
+    names = signals.PLANT_OUTPUTS
+    i, j = names.index("q1"), names.index("dq2") + 1
+    joints = tuple(f"q{k + 1}" for k in range(n)) + tuple(f"dq{k + 1}" for k in range(n))
+    return names[:i] + joints + names[j:]
+
+
+def _plant_constants(params: PlantParams) -> list:
+    """``cp`` of :func:`plant_substep`: drag, joint friction and the joint torque limit."""
+    d = params.drag
+    return [d.lin.x, d.lin.y, d.lin.z, d.rot.x, d.rot.y, d.rot.z, params.arm.friction, params.arm.tau_max]
+
+
+def _step_input_layout(n: int):
+    """Slices and indices of :func:`plant_substep`'s input vector ``c``: ``[u (4 + n),
+    wind (3), f_ext (3), h, decay over h/2, decay over h, lagged (1.0 or 0.0)]``."""
+    return (slice(0, 4 + n), slice(4 + n, 7 + n), slice(7 + n, 10 + n), 10 + n, 11 + n, 12 + n, 13 + n)
+
+
+# Entries of plant_substep's result after the state and the thrusts: what the validity check reads.
+N_ENVELOPE = 5
+
+
+def plant_substep(accel, cp, rc, layout: StateLayout, s, c):
+    """One internal step of the plant: rotors, joint torque limits and :func:`rk4_substep`.
+
+    Parameters
+    ----------
+    accel : callable
+        ``accel(R, q, xi, tau, f_ext) -> dxi/dt``.
+    cp : sequence of 8 scalars
+        ``cp`` of :func:`plant_derivative` and then ``arm.tau_max`` (N.m).
+    rc : sequence of 33 scalars
+        :meth:`RotorSet.constants`: ``A``, ``A^-1`` (row-major) and ``rotor.f_max`` (N).
+    layout : StateLayout
+    s : sequence of ``layout.size + 4`` scalars
+        The state and the four motor thrusts [N] at the start of the step.
+    c : sequence of ``14 + n`` scalars
+        Laid out as :func:`_step_input_layout`: the commanded ``u`` (saturated here), wind [m/s]
+        and tool force [N] in W, the step ``h`` [s], the motor lag's decay factors
+        ``exp(-h / (2 tau_m))`` and ``exp(-h / tau_m)``, and 1.0 if the motors lag (else the
+        commanded thrusts act at once).
+
+    Returns
+    -------
+    list of ``layout.size + 4 + N_ENVELOPE`` scalars
+        The state and thrusts after the step, then the body speed [m/s], body rate [rad/s],
+        distance from the origin [m], largest joint rate [rad/s] and the sum of squares of the
+        state (not finite when the state is not).
+    """
+    size = layout.size
+    x, thrust = list(s[:size]), list(s[size:size + 4])
+    su, sw, sf, ih, ihalf, ifull, ilag = _step_input_layout(layout.n)
+    u, wind, f_ext, h = c[su], c[sw], c[sf], c[ih]
+    A, A_inv = [rc[0:4], rc[4:8], rc[8:12], rc[12:16]], [rc[16:20], rc[20:24], rc[24:28], rc[28:32]]
+    f_cmd = command_rec(A_inv, rc[32], u[:4])
+    tm = cp[7]
+    tau_joint = [scalar.clamp(t, -tm, tm) for t in u[4:]]
+    lagged = c[ilag] > 0.5
+    th0 = [scalar.select(lagged, f, fc) for f, fc in zip(thrust, f_cmd)]
+    th_mid = [scalar.select(lagged, f, fc) for f, fc in zip(lag_rec(thrust, f_cmd, c[ihalf]), f_cmd)]
+    th_end = [scalar.select(lagged, f, fc) for f, fc in zip(lag_rec(thrust, f_cmd, c[ifull]), f_cmd)]
+
+    def deriv(xs, w):
+        return plant_derivative(accel, cp, layout, xs, w, tau_joint, wind, f_ext)
+
+    xn = rk4_substep(deriv, x, wrench_rec(A, th0), wrench_rec(A, th_mid), wrench_rec(A, th_end), h)
+    v, w, p, dq = xn[layout.v], xn[layout.omega], xn[layout.p], xn[layout.dq]
+    jrate = 0.0
+    for d in dq:
+        jrate = scalar.fmax(jrate, scalar.fabs(d))
+    sumsq = 0.0
+    for e in xn:
+        sumsq = sumsq + e * e
+    return xn + th_end + [scalar.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]),
+                          scalar.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]),
+                          scalar.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]), jrate, sumsq]
+
+
+def plant_kernels(K: ChainConstants, g: float, cp, rc) -> list:
+    """Trace the plant's kernels for the structure of ``K`` (and the zeros of ``cp``, ``rc``).
+
+    ``step_free(s, c)`` and ``step_force(s, c)`` (without and with the tool force) are
+    :func:`plant_substep`; ``outputs(s)`` is :func:`output_vector_rec` of ``s = x + thrust``.
+    Constant vectors: ``chain`` (:meth:`ChainConstants.vector`), ``plant`` (``cp``) and
+    ``rotor`` (``rc``).
+
+    Returns
+    -------
+    list of uavarm_core.codegen.KernelSource
+    """
+    n = K.n
+    layout = StateLayout(n)
+    consts = [("chain", None), ("plant", None), ("rotor", None)]
+    out = []
+    for name, with_force in (("step_free", False), ("step_force", True)):
+        tr = codegen.Tracer()
+        Ks, gs = K.traced(tr, g)
+        cps, rcs = tr.constants("plant", cp), tr.constants("rotor", rc)
+        s, c = tr.inputs("s", layout.size + 4), tr.inputs("c", 14 + n)
+
+        def accel(R, q, xi, tau, F, Ks=Ks, gs=gs, with_force=with_force):
+            return articulated_body_accel(Ks, gs, R, q, xi, tau, F if with_force else None)
+
+        out.append(tr.kernel(name, [("s", s), ("c", c)], plant_substep(accel, cps, rcs, layout, s, c), consts))
+    tr = codegen.Tracer()
+    Ks, gs = K.traced(tr, g)
+    tr.constants("plant", cp)
+    tr.constants("rotor", rc)
+    s = tr.inputs("s", layout.size + 4)
+    y = output_vector_rec(Ks, gs, layout, s[:layout.size], s[layout.size:])
+    out.append(tr.kernel("outputs", [("s", s)], y, consts))
+    return out
+
+
+# Plant kernel libraries traced in this process (one per chain structure and backend).
+_LIBRARIES = codegen.LibraryCache()
+
+
+def plant_library(K: ChainConstants, g: float, cp, rc, backend: str | None = None):
+    """The :class:`uavarm_core.codegen.KernelLibrary` of :func:`plant_kernels` for the
+    structure of ``K``, ``cp`` and ``rc`` (traced on first use in the process, compiled objects
+    cached on disk)."""
+    want = backend or codegen.backend_choice()
+    group = (K.n, tuple(tuple(a) for a in K.axis), want)
+    consts = {"chain": K.vector(g), "plant": list(cp), "rotor": list(rc)}
+    return _LIBRARIES.get(group, consts, lambda: codegen.KernelLibrary(
+        plant_kernels(K, g, cp, rc), tag=f"plant-n{K.n}", backend=want))
+
+
+def shipped_kernels() -> dict:
+    """The kernel libraries a plant FMU ships (``build_fmu``): ``{"plant": sources}`` for the
+    default parameters' chain structure."""
+    p = PlantParams()
+    r = p.rotor
+    return {"plant": plant_kernels(ChainConstants(arm_chain(p)), p.g, _plant_constants(p),
+                                   RotorSet(r.L, r.kappa, r.f_max, r.tau_m).constants())}
 
 
 class PlantModel:
@@ -97,25 +355,67 @@ class PlantModel:
     chain : Chain, optional
         The arm; by default :func:`arm_chain` of ``params``. Any number of joints.
     dynamics : object, optional
-        Forward-dynamics backend with ``accel(R, q, xi, tau, f_tool_world)``; default
-        :class:`FastDynamics`.
+        Forward-dynamics backend with ``accel(R, q, xi, tau, f_tool_world)``. By default the
+        step runs as the generated kernels; with a backend given it runs the scalar code of
+        :func:`rk4_substep` on floats with that backend (e.g. the numpy reference model).
+    kernels : uavarm_core.codegen.KernelLibrary, optional
+        Plant kernels to use (an FMU's shipped ones); when they were traced for another chain
+        structure the kernels are traced again (``kernel_origin`` says which happened).
+    backend : {"auto", "c", "python"}, optional
+        For kernels traced here; default ``UAVARM_KERNELS``.
+
+    Attributes
+    ----------
+    kernel_origin : str
+        ``"given"`` (the ``kernels`` served) or ``"traced"``.
+    kernel_note : str
+        Why given kernels were not used (empty otherwise).
     """
 
-    def __init__(self, params: PlantParams, chain: Chain | None = None, dynamics=None):
+    def __init__(self, params: PlantParams, chain: Chain | None = None, dynamics=None,
+                 kernels=None, backend: str | None = None):
         validate_plant_params(params)
         self.params = params
         self.chain = chain if chain is not None else arm_chain(params)
         self.layout = StateLayout(self.chain.n)
-        self.fast = FastDynamics(self.chain, params.g)
-        self.dyn = dynamics if dynamics is not None else self.fast
+        self.output_names = output_names(self.chain.n)
+        self.constants = ChainConstants(self.chain)
+        g = float(params.g)
         r = params.rotor
         self.rotors = RotorSet(r.L, r.kappa, r.f_max, r.tau_m)
-        d = params.drag
-        self._c_lin = (d.lin.x, d.lin.y, d.lin.z)
-        self._c_rot = (d.rot.x, d.rot.y, d.rot.z)
-        self._friction = params.arm.friction
-        self._tau_max = params.arm.tau_max
+        consts = {"chain": self.constants.vector(g), "plant": _plant_constants(params),
+                  "rotor": self.rotors.constants()}
+        self.kernel_origin, self.kernel_note = "traced", ""
+        lib = None
+        if kernels is not None:
+            try:
+                bound = self._bind(kernels, consts)
+                lib, self.kernel_origin = kernels, "given"
+            except (codegen.StructureError, codegen.CodegenError) as exc:
+                self.kernel_note = str(exc)
+        if lib is None:
+            lib = plant_library(self.constants, g, consts["plant"], consts["rotor"], backend)
+            bound = self._bind(lib, consts)
+        self.kernels = lib
+        self._step_free, self._step_force, self._outputs = bound
+        self._fast = None
+        self.dyn = dynamics
+        self._cp, self._rc = consts["plant"], consts["rotor"]
+        self._tails = {}  # dt -> (sub-steps, [h, decay(h/2), decay(h), lagged]) of step
         self.reset()
+
+    def _bind(self, lib, consts):
+        if lib.sources["outputs"].inputs != (("s", self.layout.size + 4),):
+            raise codegen.StructureError(f"the kernels are for another number of joints "
+                                         f"than {self.chain.n}")
+        return tuple(lib.bind(k, **consts) for k in ("step_free", "step_force", "outputs"))
+
+    @property
+    def fast(self) -> FastDynamics:
+        """The chain's :class:`FastDynamics` (traced on first use: the step does not need it)."""
+        if self._fast is None:
+            self._fast = FastDynamics(self.chain, self.params.g)
+        return self._fast
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -155,39 +455,9 @@ class PlantModel:
     # ------------------------------------------------------------------ dynamics
     def derivative(self, x, wrench, tau_joint, wind, f_ext):
         """``dx/dt`` for the rotors' wrench ``[f, tau_x, tau_y, tau_z]`` and joint torques
-        ``tau_joint`` (floats)."""
-        L = self.layout
-        n = L.n
-        qw, qx, qy, qz = x[3], x[4], x[5], x[6]
-        R = _quat_rot(qw, qx, qy, qz)
-        q = x[L.q]
-        xi = x[L.xi]
-        vx, vy, vz, wx, wy, wz = xi[0], xi[1], xi[2], xi[3], xi[4], xi[5]
-        dq = xi[6:]
-        f, tx, ty, tz = wrench
-        # Drag acts on the air-relative velocity, wind taken to B: R^T wind.
-        ax = vx - (R[0] * wind[0] + R[3] * wind[1] + R[6] * wind[2])
-        ay = vy - (R[1] * wind[0] + R[4] * wind[1] + R[7] * wind[2])
-        az = vz - (R[2] * wind[0] + R[5] * wind[1] + R[8] * wind[2])
-        cl, cr = self._c_lin, self._c_rot
-        fr = self._friction
-        tau = [
-            -cl[0] * ax, -cl[1] * ay, f - cl[2] * az,
-            tx - cr[0] * wx, ty - cr[1] * wy, tz - cr[2] * wz,
-        ] + [tau_joint[i] - fr * dq[i] for i in range(n)]
-        dxi = self.dyn.accel(R, q, xi, tau, f_ext)
-        dp = [
-            R[0] * vx + R[1] * vy + R[2] * vz,
-            R[3] * vx + R[4] * vy + R[5] * vz,
-            R[6] * vx + R[7] * vy + R[8] * vz,
-        ]
-        dquat = [
-            -0.5 * (qx * wx + qy * wy + qz * wz),
-            0.5 * (qw * wx + qy * wz - qz * wy),
-            0.5 * (qw * wy + qz * wx - qx * wz),
-            0.5 * (qw * wz + qx * wy - qy * wx),
-        ]
-        return dp + dquat + list(dq) + list(dxi)
+        ``tau_joint`` (floats), with the ``dynamics`` backend (default :attr:`fast`)."""
+        accel = (self.dyn or self.fast).accel
+        return plant_derivative(accel, self._cp, self.layout, x, wrench, tau_joint, wind, f_ext)
 
     def step(self, dt: float, u, wind=(0.0, 0.0, 0.0), f_ext=(0.0, 0.0, 0.0)) -> None:
         """Advance by ``dt`` with the inputs held; on error the state is left untouched.
@@ -205,50 +475,39 @@ class PlantModel:
         PlantError
             Non-finite input or step, or a state leaving the validity envelope.
         """
-        n = self.chain.n
-        vals = list(u) + list(wind) + list(f_ext) + [dt]
-        if len(u) != 4 + n:
-            raise PlantError(f"u has {len(u)} entries, expected {4 + n}")
-        if not all(math.isfinite(v) for v in vals):
+        n, size = self.layout.n, self.layout.size
+        if len(u) != 4 + n or len(wind) != 3 or len(f_ext) != 3:
+            raise PlantError(f"u, wind and f_ext have {len(u)}, {len(wind)} and {len(f_ext)} "
+                             f"entries, expected {4 + n}, 3 and 3")
+        # Plain floats: numpy scalars would slow every operation of the Python kernels.
+        c = [*map(float, u), *map(float, wind), *map(float, f_ext)]
+        dt = float(dt)
+        if not math.isfinite(sum(c) + dt) and not all(math.isfinite(v) for v in c + [dt]):
             raise PlantError(f"non-finite input at t = {self.t:.6g} s")
         if dt <= 0.0:
             raise PlantError(f"step size {dt!r} must be positive")
-        # Plain floats from here on: numpy scalars would slow every operation of the step.
-        u = [float(v) for v in u]
-        wind = [float(v) for v in wind]
-        f_ext = [float(v) for v in f_ext]
-        f_cmd = self.rotors.command(u[:4])
-        tm = self._tau_max
-        tau_joint = [min(max(t, -tm), tm) for t in u[4:]]
-        nsub = max(1, math.ceil(dt / self.params.solver.h_max - 1e-9))
-        h = dt / nsub
-        x, thrust = self.x, self.thrust
-        lag, wrench = self.rotors.lag, self.rotors.wrench
-        deriv = self.derivative
-        lagged = self.rotors.tau_m > 0.0
-        if not lagged:  # ideal motors: one wrench for the whole step
-            w0 = w_mid = w_end = wrench(f_cmd)
-            th_end = f_cmd
+        tail = self._tails.get(dt)
+        if tail is None:  # sub-steps and motor decay factors, the same for every step of this dt
+            nsub = max(1, math.ceil(dt / self.params.solver.h_max - 1e-9))
+            h = dt / nsub
+            r = self.rotors
+            tail = self._tails[dt] = (nsub, [h, r.decay(0.5 * h), r.decay(h), 1.0 if r.tau_m > 0.0 else 0.0])
+        nsub, rest = tail
+        c += rest
+        if self.dyn is None:
+            run = self._step_force if (c[7 + n] or c[8 + n] or c[9 + n]) else self._step_free
+        else:
+            def run(s, c, accel=self.dyn.accel):
+                return plant_substep(accel, self._cp, self._rc, self.layout, s, c)
+        s = self.x + self.thrust
         for k in range(nsub):
-            if lagged:
-                th_end = lag(thrust, f_cmd, h)
-                w0, w_mid, w_end = wrench(thrust), wrench(lag(thrust, f_cmd, 0.5 * h)), wrench(th_end)
-            k1 = deriv(x, w0, tau_joint, wind, f_ext)
-            x2 = [a + 0.5 * h * b for a, b in zip(x, k1)]
-            k2 = deriv(x2, w_mid, tau_joint, wind, f_ext)
-            x3 = [a + 0.5 * h * b for a, b in zip(x, k2)]
-            k3 = deriv(x3, w_mid, tau_joint, wind, f_ext)
-            x4 = [a + h * b for a, b in zip(x, k3)]
-            k4 = deriv(x4, w_end, tau_joint, wind, f_ext)
-            h6 = h / 6.0
-            x = [a + h6 * (b + 2.0 * (c + d) + e) for a, b, c, d, e in zip(x, k1, k2, k3, k4)]
-            # Project back on the unit quaternions (RK4 drifts off them at O(h^5)).
-            qn = math.sqrt(x[3] * x[3] + x[4] * x[4] + x[5] * x[5] + x[6] * x[6])
-            if qn > 0.0 and math.isfinite(qn):
-                x[3], x[4], x[5], x[6] = x[3] / qn, x[4] / qn, x[5] / qn, x[6] / qn
-            thrust = th_end
-            self._check_state(x, self.t + (k + 1) * h)
-        self.x, self.thrust = x, list(thrust)
+            r = run(s, c)
+            speed, rate, dist, jrate, sumsq = r[size + 4:]
+            if not (speed <= MAX_SPEED and rate <= MAX_BODY_RATE and jrate <= MAX_JOINT_RATE
+                    and dist <= MAX_DISTANCE and sumsq < math.inf):
+                self._check_state(r[:size], self.t + (k + 1) * rest[0])  # raises (or a false alarm)
+            s = r[:size + 4]
+        self.x, self.thrust = s[:size], s[size:]
         self.t = self.t + dt
 
     def _check_state(self, x, t: float) -> None:
@@ -273,42 +532,11 @@ class PlantModel:
                 )
 
     # ------------------------------------------------------------------ outputs
+    def output_vector(self) -> list[float]:
+        """The outputs at the current state, in the order of :attr:`output_names` (for n = 2
+        the plant FMU's outputs, ``fmi_support.plant_spec().names("output")``)."""
+        return self._outputs(self.x + self.thrust)
+
     def outputs(self) -> dict[str, float]:
         """Output values by name at the current state (docs/model.md, "FMU interfaces": UAVARMPlant)."""
-        x, L = self.x, self.layout
-        qw, qx, qy, qz = x[L.quat]
-        R = _quat_rot(qw, qx, qy, qz)
-        q, dq = x[L.q], x[L.dq]
-        euler = _euler_of(R)
-        ee = self.fast.tool_kinematics(R, x[L.p], q, x[L.xi])
-        out = {
-            "p.x": x[0], "p.y": x[1], "p.z": x[2],
-            "quat.w": qw, "quat.x": qx, "quat.y": qy, "quat.z": qz,
-            "euler.phi": float(euler[0]), "euler.theta": float(euler[1]), "euler.psi": float(euler[2]),
-            "v.x": x[L.v][0], "v.y": x[L.v][1], "v.z": x[L.v][2],
-            "omega.x": x[L.omega][0], "omega.y": x[L.omega][1], "omega.z": x[L.omega][2],
-        }
-        for i in range(self.chain.n):
-            out[f"q{i + 1}"] = q[i]
-            out[f"dq{i + 1}"] = dq[i]
-        eul_E = _euler_of(ee["R"])
-        wE = ee["omega_E"]  # EE angular velocity in E axes
-        sp, cp = math.sin(eul_E[0]), math.cos(eul_E[0])
-        ct = math.cos(eul_E[1])
-        ct = math.copysign(max(abs(ct), EULER_COS_FLOOR), ct)
-        tt = math.sin(eul_E[1]) / ct
-        rates = (
-            wE[0] + sp * tt * wE[1] + cp * tt * wE[2],
-            cp * wE[1] - sp * wE[2],
-            (sp * wE[1] + cp * wE[2]) / ct,
-        )
-        for k, key in enumerate(("x", "y", "z")):
-            out[f"ee.p.{key}"] = ee["p"][k]
-            out[f"ee.v.{key}"] = ee["v"][k]
-        for k, key in enumerate(("phi", "theta", "psi")):
-            out[f"ee.euler.{key}"] = float(eul_E[k])
-            out[f"ee.euler_rate.{key}"] = rates[k]
-        for i in range(4):
-            out[f"rotor.f{i + 1}"] = self.thrust[i]
-        out["energy"] = self.fast.energy(x[L.p], R, q, x[L.xi])
-        return out
+        return dict(zip(self.output_names, self._outputs(self.x + self.thrust)))

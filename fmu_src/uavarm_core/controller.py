@@ -1,9 +1,13 @@
 """The end-effector controller of the flying arm: coordinated, paper and decoupled laws.
 
-All three laws are pure numpy on the core's kinematics and dynamics (:mod:`.dynamics`) and
-keep their few internal states (integrators, command filters) in :class:`Controller`, which an
-FMU adapter or a script drives with :meth:`Controller.output` (read-only, valid whenever the
-inputs are known) and :meth:`Controller.advance` (moves the internal states over a step).
+The coordinated and decoupled laws are one scalar function each (:mod:`.control_law`): a whole
+control step, model terms included, on the float API that is traced into generated code.
+:class:`Controller` holds their few internal states (integrators, command filters) as a flat
+state vector, packs measurement, reference, state, gains and the filters' coefficients for the
+step into the law's inputs, and keeps the outputs and the advanced state of the last call, so
+that an FMU adapter or a script drives it with :meth:`Controller.output` (read-only, valid
+whenever the inputs are known) and :meth:`Controller.advance` (moves the states over a step)
+at the cost of one call of the law per step. The paper law stays on numpy (its own section).
 
 The coordinated law (MODEL.md section 6, docs/controller.md):
 
@@ -21,27 +25,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
+from . import control_law as law
 from .chain import arm_chain
 from .dynamics import arm_ee_kinematics, coriolis_matrix
 from .fastdyn import FastDynamics
-from .filters import CommandFilter, LowPass
+from .filters import command_filter_transition, low_pass_factor
 from .params import ModelParams, validate_model_params
 from .paramtools import ParameterError, group, param
-from .rotation import (
-    cross,
-    euler_rate_matrix_dot,
-    euler_rate_matrix_inv,
-    euler_to_rot,
-    quat_to_rot,
-    rot_to_euler,
-    so3_log,
-)
+from .rotation import euler_to_rot, quat_to_rot, rot_to_euler, so3_log
 
 MODES = {0: "coordinated", 1: "paper", 2: "decoupled"}
-
+# The step the law's advanced state is computed for before the first step says otherwise [s]
+# (every scenario's communication step).
+DEFAULT_STEP = 1e-3
 
 class ControllerError(ValueError):
     """An input the controller cannot act on (non-finite, or a singular reference)."""
@@ -155,53 +155,25 @@ class ControlOutput:
     err_att: float       # [rad]
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
-    n = np.linalg.norm(v)
-    return v / n if n > 1e-12 else v
+
+def _input_fields(n: int) -> tuple[tuple[str, int, int], ...]:
+    """``(name, start, size)`` of the measurement and reference in the flat controller input
+    (the order of ``signals.CONTROLLER_INPUT_SIGNALS``)."""
+    sizes = (("p", 3), ("quat", 4), ("v", 3), ("omega", 3), ("q", n), ("dq", n)) + tuple(
+        (f"ref.{f}", 3) for f in law.REF_FIELDS)
+    out, k = [], 0
+    for name, size in sizes:
+        out.append((name, k, size))
+        k += size
+    return tuple(out)
 
 
-def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    n = float(np.linalg.norm(v))
-    return v * (limit / n) if n > limit else v
-
-
-def limit_tilt(F: np.ndarray, tilt_max: float, lift_min: float) -> tuple[np.ndarray, bool]:
-    """Bound a desired force's tilt from vertical and its vertical part; say if it was bound."""
-    Fz = max(float(F[2]), lift_min)
-    Fh = F[:2]
-    nh = float(np.hypot(Fh[0], Fh[1]))
-    h_max = math.tan(tilt_max) * Fz
-    limited = Fz != F[2]
-    if nh > h_max:
-        Fh = Fh * (h_max / nh)
-        limited = True
-    return np.array([Fh[0], Fh[1], Fz]), limited
-
-
-def wrist_ik(R_rel: np.ndarray) -> np.ndarray:
-    """Joint angles ``q`` with ``Rx(q1) Ry(q2)`` closest to ``R_rel`` (exact when it has that form)."""
-    return np.array([math.atan2(R_rel[2, 1], R_rel[1, 1]), math.atan2(R_rel[0, 2], R_rel[0, 0])])
-
-
-def body_frame_for(b3: np.ndarray, y_E: np.ndarray) -> np.ndarray:
-    """Body rotation with thrust axis ``b3`` whose x axis is perpendicular to the EE y axis.
-
-    The roll-tilt wrist ``Rx(q1) Ry(q2)`` keeps the EE y axis in the body y-z plane, so this
-    yaw is the one that lets the two joints produce the EE orientation exactly.
-    """
-    b1 = _unit(cross(y_E, b3))
-    b2 = cross(b3, b1)
-    return np.column_stack([b1, b2, b3])
-
-
-def ee_angular_reference(ref: Reference):
-    """EE reference rotation, angular velocity and acceleration (both in W) from Euler data."""
-    R_d = euler_to_rot(ref.euler)
-    T_inv = euler_rate_matrix_inv(ref.euler)
-    w_b = T_inv @ ref.euler_rate                          # body-frame EE angular velocity
-    dT = euler_rate_matrix_dot(ref.euler, ref.euler_rate)
-    dw_b = T_inv @ (ref.euler_acc - dT @ w_b)             # from T w = dTheta differentiated
-    return R_d, R_d @ w_b, R_d @ dw_b
+def law_kernel(chain, mode: str):
+    """The control step of ``mode`` for ``chain``: a function of the flat inputs (the layouts
+    of :mod:`.control_law`) returning the flat outputs."""
+    step = law.STEPS[mode]
+    K = law.ChainConstants(chain)
+    return lambda values: step(K, values)
 
 
 class Controller:
@@ -210,67 +182,114 @@ class Controller:
     Parameters
     ----------
     params : ControllerParams
+    kernel : callable, optional
+        The control step (flat inputs to flat outputs, :mod:`.control_law`); by default the
+        law of ``params.mode`` for the controller's chain. Not used by the paper mode.
     """
 
-    def __init__(self, params: ControllerParams):
+    def __init__(self, params: ControllerParams, kernel=None):
         validate_controller_params(params)
         self.params = params
         self.chain = arm_chain(params)
-        self.fast = FastDynamics(self.chain, params.g)
         self.n = self.chain.n
+        self.nv = self.chain.nv
         self.m_tot = self.chain.total_mass
-        self.g_W = np.array([0.0, 0.0, -params.g])
-        c = params.coord
-        self.offset_filter = CommandFilter(c.offset_filter, 3)
-        self.offset_filter1 = CommandFilter(c.offset_filter1, 3)
-        self.tilt_filter = CommandFilter(c.tilt_filter, 3)
-        self.offset_corr = LowPass(c.offset_tau, 3)
-        self.pose_filter = CommandFilter(params.decoupled.ref_filter, 4)
-        self.integral = [0.0, 0.0, 0.0]
-        self._D_lin = np.diag([params.drag.lin.x, params.drag.lin.y, params.drag.lin.z])
+        self.mode = MODES[params.mode]
+        self._fields = _input_fields(self.n)
+        self._n_in = self._fields[-1][1] + self._fields[-1][2]
+        self._n_u = 4 + self.n
+        self._dt = DEFAULT_STEP
+        self._coeffs: dict[float, list] = {}
+        # (inputs, outputs, state after the step, the step it was computed for)
         self._last = None
+        p = params
+        self._state_c = [0.0] * law.layout_size(law.COORD_STATE)
+        self._state_d = [0.0] * law.layout_size(law.DECOUPLED_STATE)
+        if self.mode in law.STEPS:
+            gains_obj, gain_names = ((p.coord, law.COORD_GAINS) if self.mode == "coordinated"
+                                     else (p.decoupled, law.DECOUPLED_GAINS))
+            shared = {"g": p.g, "m_tot": self.m_tot, "drag.lin.x": p.drag.lin.x,
+                      "drag.lin.y": p.drag.lin.y, "drag.lin.z": p.drag.lin.z,
+                      "drag.rot.x": p.drag.rot.x, "drag.rot.y": p.drag.rot.y,
+                      "drag.rot.z": p.drag.rot.z, "arm.friction": p.arm.friction,
+                      "body.I.xx": p.body.I.xx, "body.I.yy": p.body.I.yy,
+                      "body.I.zz": p.body.I.zz, "paper.lam": p.paper.lam}
+            self._fixed = ([float(getattr(gains_obj, k)) for k in gain_names]
+                           + [float(shared[k]) for k in law.SHARED_PARAMS[:-1]])
+            self._law = kernel if kernel is not None else law_kernel(self.chain, self.mode)
+            self._n_state = len(self._state_c if self.mode == "coordinated" else self._state_d)
 
     # ------------------------------------------------------------------ state
+    def _state(self) -> list:
+        return self._state_c if self.mode == "coordinated" else self._state_d
+
+    def _set_law_state(self, s: list) -> None:
+        if self.mode == "coordinated":
+            self._state_c = s
+        else:
+            self._state_d = s
+
     def get_state(self) -> dict:
+        c = law.split(self._state_c, law.COORD_STATE)
+        d = law.split(self._state_d, law.DECOUPLED_STATE)
+
+        def cf(st, name, ready):
+            return {"y": st[f"{name}.y"], "dy": st[f"{name}.dy"], "ddy": st[f"{name}.ddy"],
+                    "ready": bool(ready[0])}
+
         return {
-            "offset_filter": self.offset_filter.get_state(),
-            "offset_filter1": self.offset_filter1.get_state(),
-            "tilt_filter": self.tilt_filter.get_state(),
-            "offset_corr": self.offset_corr.get_state(),
-            "pose_filter": self.pose_filter.get_state(),
-            "integral": list(self.integral),
+            "offset_filter": cf(c, "offset", c["offset.ready"]),
+            "offset_filter1": cf(c, "offset1", c["offset.ready"]),
+            "tilt_filter": cf(c, "tilt", c["tilt.ready"]),
+            "offset_corr": {"y": c["corr.y"], "ready": bool(c["corr.ready"][0])},
+            "pose_filter": cf(d, "pose", d["pose.ready"]),
+            "integral": list((d if self.mode == "decoupled" else c)["integral"]),
         }
 
     def set_state(self, s: dict) -> None:
-        self.offset_filter.set_state(s["offset_filter"])
-        self.offset_filter1.set_state(s["offset_filter1"])
-        self.tilt_filter.set_state(s["tilt_filter"])
-        self.offset_corr.set_state(s["offset_corr"])
-        self.pose_filter.set_state(s["pose_filter"])
-        self.integral = list(s["integral"])
+        def fl(v):
+            return [float(x) for x in v]
+
+        o, o1, t, pf = s["offset_filter"], s["offset_filter1"], s["tilt_filter"], s["pose_filter"]
+        self._state_c = (fl(o["y"]) + fl(o["dy"]) + fl(o["ddy"]) + fl(o1["y"]) + fl(o1["dy"])
+                         + fl(o1["ddy"]) + fl(t["y"]) + fl(t["dy"]) + fl(t["ddy"])
+                         + fl(s["offset_corr"]["y"]) + fl(s["integral"])
+                         + [float(bool(o["ready"])), float(bool(t["ready"])),
+                            float(bool(s["offset_corr"]["ready"]))])
+        self._state_d = (fl(pf["y"]) + fl(pf["dy"]) + fl(pf["ddy"]) + fl(s["integral"])
+                         + [float(bool(pf["ready"]))])
         self._last = None
 
     # ------------------------------------------------------------------ checks
     def check_inputs(self, meas: Measurement, ref: Reference) -> None:
-        fields = (("p", meas.p), ("quat", meas.quat), ("v", meas.v), ("omega", meas.omega),
-                  ("q", meas.q), ("dq", meas.dq), ("ref.p", ref.p), ("ref.euler", ref.euler),
-                  ("ref.v", ref.v), ("ref.euler_rate", ref.euler_rate), ("ref.a", ref.a),
-                  ("ref.euler_acc", ref.euler_acc))
-        if not np.isfinite(np.concatenate([a for _, a in fields])).all():
-            for name, arr in fields:
-                if not np.all(np.isfinite(arr)):
-                    raise ControllerError(f"input {name} is not finite: {np.asarray(arr).tolist()}")
-        qn = float(np.linalg.norm(meas.quat))
+        self._check(self.flat_inputs(meas, ref))
+
+    def _check(self, x: list) -> None:
+        if not math.isfinite(sum(x)):  # one sum catches any NaN or inf (and a few overflows)
+            for name, k, size in self._fields:
+                if not all(math.isfinite(v) for v in x[k:k + size]):
+                    raise ControllerError(f"input {name} is not finite: {list(x[k:k + size])}")
+        w, qx, qy, qz = x[3:7]
+        qn = math.sqrt(w * w + qx * qx + qy * qy + qz * qz)
         if qn != 0.0 and not 0.5 < qn < 1.5:
-            raise ControllerError(f"input quat {meas.quat.tolist()} is not a unit quaternion")
+            raise ControllerError(f"input quat {list(x[3:7])} is not a unit quaternion")
         margin = self.params.limits.euler_margin
-        if abs(ref.euler[1]) > math.pi / 2 - margin:
+        theta = x[self._fields[7][1] + 1]
+        if abs(theta) > math.pi / 2 - margin:
             raise ControllerError(
-                f"reference EE pitch ref.euler.theta = {math.degrees(ref.euler[1]):.2f} deg is within "
+                f"reference EE pitch ref.euler.theta = {math.degrees(theta):.2f} deg is within "
                 f"{math.degrees(margin):.1f} deg of the ZYX Euler singularity at +-90 deg"
             )
 
     # ------------------------------------------------------------------ public
+    def flat_inputs(self, meas: Measurement, ref: Reference) -> list:
+        """The flat input list (``signals.CONTROLLER_INPUT_SIGNALS`` order) of ``meas``, ``ref``."""
+        x = []
+        for a in (meas.p, meas.quat, meas.v, meas.omega, meas.q, meas.dq,
+                  ref.p, ref.euler, ref.v, ref.euler_rate, ref.a, ref.euler_acc):
+            x.extend(float(v) for v in a)
+        return x
+
     def output(self, meas: Measurement, ref: Reference) -> ControlOutput:
         """The control input for the current measurement and reference (state unchanged).
 
@@ -278,52 +297,91 @@ class Controller:
         measurement looks like, not an attitude: the controller then holds its internal states
         and commands the hover thrust of its own model.
         """
-        self.check_inputs(meas, ref)
-        if not np.any(meas.quat):
-            u = np.zeros(4 + self.n)
-            u[0] = self.m_tot * self.params.g
-            self._last = {}
-            self._last_key = self._key(meas, ref)
-            return ControlOutput(u, 0.0, 0.0, 0.0)
-        mode = self.params.mode
-        if mode == 0:
-            out, memo = self._coordinated(meas, ref)
-        elif mode == 1:
-            out, memo = self._paper(meas, ref)
-        else:
-            out, memo = self._decoupled(meas, ref)
-        if not np.all(np.isfinite(out.u)):
-            raise ControllerError(f"control law produced a non-finite input {out.u.tolist()}")
-        self._last = memo
-        self._last_key = self._key(meas, ref)
-        return out
+        y = self.output_values(self.flat_inputs(meas, ref), meas, ref)
+        k = self._n_u
+        return ControlOutput(np.array(y[:k]), y[k], y[k + 1], y[k + 2])
 
-    @staticmethod
-    def _key(meas: Measurement, ref: Reference) -> bytes:
-        return b"".join(np.asarray(a, dtype=float).tobytes() for a in (
-            meas.p, meas.quat, meas.v, meas.omega, meas.q, meas.dq,
-            ref.p, ref.euler, ref.v, ref.euler_rate, ref.a, ref.euler_acc))
+    def output_values(self, x: list, meas: Measurement | None = None, ref: Reference | None = None) -> list:
+        """:meth:`output` on the flat inputs ``x``: ``[u (4 + n), V, err_pos, err_att]``.
+
+        The first call after a reset (or a state restore) also settles the filters that have
+        not started yet on the current command, as the law's first-call reset does.
+        """
+        last = self._last
+        if last is not None and last[0] == x:
+            return last[1]
+        if len(x) != self._n_in:
+            raise ControllerError(f"{len(x)} controller inputs, expected {self._n_in}")
+        self._check(x)
+        if not any(x[3:7]):
+            y = [self.m_tot * self.params.g] + [0.0] * (self._n_u - 1) + [0.0, 0.0, 0.0]
+            self._last = (list(x), y, None, None)
+            return y
+        if self.mode == "paper":
+            if meas is None:
+                meas, ref = self._unflat(x)
+            out, _ = self._paper(meas, ref)
+            y = [float(v) for v in out.u] + [float(out.V), float(out.err_pos), float(out.err_att)]
+            nxt = None
+        else:
+            res = self._law(x + self._state() + self._fixed + [self._dt] + self._coeff(self._dt))
+            k, S = self._n_u + len(law.DIAGNOSTICS), self._n_state
+            y = res[:k]
+            # Latch the first-call reset of the filters (a no-op for the ones already running).
+            self._set_law_state(res[k:k + S])
+            nxt = res[k + S:]
+        if not math.isfinite(sum(y[:self._n_u])):
+            raise ControllerError(f"control law produced a non-finite input {y[:self._n_u]}")
+        self._last = (list(x), y, nxt, self._dt)
+        return y
 
     def advance(self, meas: Measurement, ref: Reference, dt: float) -> None:
         """Move the internal states over ``dt`` with this step's inputs held."""
-        if self._last is None or self._last_key != self._key(meas, ref):
-            self.output(meas, ref)
-        memo = self._last
-        self._last = None
-        if "offset_u" in memo:
-            self.offset_filter.advance(memo["offset_u"], dt)
-            self.offset_filter1.advance(memo["offset1_u"], dt)
-        if "tilt_u" in memo:
-            self.tilt_filter.advance(memo["tilt_u"], dt)
-        if "corr_u" in memo:
-            self.offset_corr.advance(memo["corr_u"], dt)
-        if "pose_u" in memo:
-            self.pose_filter.advance(memo["pose_u"], dt)
-        if "int_u" in memo:
-            lim = memo["int_max"]
-            self.integral = [min(max(i + dt * e, -lim), lim) for i, e in zip(self.integral, memo["int_u"])]
+        self.advance_values(self.flat_inputs(meas, ref), dt, meas, ref)
 
-    # ------------------------------------------------------------------ shared pieces
+    def advance_values(self, x: list, dt: float, meas=None, ref=None) -> None:
+        """:meth:`advance` on the flat inputs ``x``."""
+        if self._last is None or self._last[0] != x:
+            self.output_values(x, meas, ref)
+        _, _, nxt, dt_done = self._last
+        self._last = None
+        if nxt is None:  # hover on an all-zero quaternion, or the paper law: nothing to move
+            return
+        dt = float(dt)
+        if dt != dt_done:
+            res = self._law(x + self._state() + self._fixed + [dt] + self._coeff(dt))
+            k, S = self._n_u + len(law.DIAGNOSTICS), self._n_state
+            nxt = res[k + S:]
+        self._set_law_state(nxt)
+        self._dt = dt
+
+    def _coeff(self, dt: float) -> list:
+        c = self._coeffs.get(dt)
+        if c is None:
+            p = self.params
+            if self.mode == "coordinated":
+                g = p.coord
+                c = (list(command_filter_transition(g.offset_filter, dt))
+                     + list(command_filter_transition(g.offset_filter1, dt))
+                     + list(command_filter_transition(g.tilt_filter, dt))
+                     + [low_pass_factor(g.offset_tau, dt)])
+            else:
+                c = list(command_filter_transition(p.decoupled.ref_filter, dt))
+            self._coeffs[dt] = c
+        return c
+
+    def _unflat(self, x: list):
+        a = {name: np.array(x[k:k + size]) for name, k, size in self._fields}
+        return (Measurement(a["p"], a["quat"], a["v"], a["omega"], a["q"], a["dq"]),
+                Reference(a["ref.p"], a["ref.euler"], a["ref.v"], a["ref.euler_rate"], a["ref.a"],
+                          a["ref.euler_acc"]))
+
+    # ------------------------------------------------------------------ the paper law's model
+    @cached_property
+    def fast(self) -> FastDynamics:
+        """Generated model terms for the paper law (numpy arrays out)."""
+        return FastDynamics(self.chain, self.params.g)
+
     def _model_terms(self, meas: Measurement, with_dD: bool = False):
         """Rotation, xi, M, C xi + G and the EE terms (D_E; dD_E only when asked) at the
         measurement."""
@@ -337,182 +395,9 @@ class Controller:
                                t["dJ_v"] if with_dD else None, t["dJ_w"])
         return R, xi, M, h, ee
 
-    def _known_forces(self, R: np.ndarray, xi: np.ndarray) -> np.ndarray:
-        """Generalised drag and friction the controller can predict (still air)."""
-        p = self.params
-        Q = np.zeros(self.chain.nv)
-        Q[:3] = -self._D_lin @ xi[:3]
-        Q[3:6] = -np.array([p.drag.rot.x, p.drag.rot.y, p.drag.rot.z]) * xi[3:6]
-        Q[6:] = -p.arm.friction * xi[6:]
-        return Q
-
-    def _torques(self, M, h, Q, f, a_rot):
-        """Body and joint torques that give the rotational accelerations ``a_rot`` (5,) under
-        thrust ``f``, from the full coupled model (all of M_1, M_c, C, G_e)."""
-        rhs = -h[:3] + Q[:3] - M[:3, 3:] @ a_rot
-        rhs[2] += f
-        dv = np.linalg.solve(M[:3, :3], rhs)
-        tau = M[3:, :3] @ dv + M[3:, 3:] @ a_rot + h[3:] - Q[3:]
-        return np.concatenate([[f], tau])
-
     def lyapunov(self, meas: Measurement, ref: Reference, ee, M=None, F_d=None) -> float:
         """The paper's ``V = V1 + V2 + V3`` (eq. 43) along this law's run."""
         return paper_lyapunov(self, meas, ref, ee, M, F_d)
-
-    # ------------------------------------------------------------------ coordinated
-    def _coordinated(self, meas: Measurement, ref: Reference):
-        gp = self.params.coord
-        R, xi, M, h, ee = self._model_terms(meas)
-        R_d, w_d, dw_d = ee_angular_reference(ref)
-        memo = {}
-
-        # Offset EE - CoM predicted from the reference alone, in two passes. Pass 0: thrust
-        # along the EE reference acceleration, body yaw that lets the wrist produce R_d, wrist
-        # angles from inverse kinematics. Pass 1: the same with the CoM acceleration that
-        # pass 0's offset asks for, which adds the tilt-induced part of the offset. Each pass
-        # is differentiated by its own command filter; pass 1 reads only pass 0's filter, so
-        # no loop closes through the non-minimum-phase offset response.
-        a_thrust = ref.a - self.g_W
-        if not self.offset_filter.ready:
-            d0 = self._offset_nominal(R_d, a_thrust)  # from rest: the filters start settled
-            self.offset_filter.reset_to(d0)
-            self.offset_filter1.reset_to(d0)
-        d_0 = self._offset_nominal(R_d, a_thrust)
-        _, _, dd_0 = self.offset_filter.output()
-        d_nom = self._offset_nominal(R_d, a_thrust - np.array(dd_0))
-        # Bound the tilt-induced part: on aggressive references (faster than the offset's
-        # right-half-plane zero) it would ask for more than the thrust can give.
-        corr = d_nom - d_0
-        n_corr = float(np.linalg.norm(corr))
-        if n_corr > gp.offset_corr_max:
-            d_nom = d_0 + corr * (gp.offset_corr_max / n_corr)
-        memo["offset_u"] = d_0
-        memo["offset1_u"] = d_nom
-        _, dd_f, ddd_f = (np.array(v) for v in self.offset_filter1.output())
-
-        # Measured CoM and offset.
-        c_B = self.fast.com_body(meas.q)
-        p_com = meas.p + R @ c_B
-        v_com = R @ (M[:3] @ xi) / self.m_tot
-        d_meas = ee.p - p_com
-        if not self.offset_corr.ready:
-            self.offset_corr.reset_to(d_meas - d_nom)
-        memo["corr_u"] = d_meas - d_nom
-        d_corr = np.array(self.offset_corr.y)
-
-        # CoM loop with integral action on the EE position error.
-        e_E = ref.p - ee.p
-        memo["int_u"] = e_E
-        memo["int_max"] = gp.pos_i_max
-        p_ref = ref.p - d_nom - d_corr
-        v_ref = ref.v - dd_f
-        a_ref = ref.a - ddd_f
-        # Large errors (a start away from the reference) enter bounded, so that the CoM loop
-        # asks for a fly-over, not for the largest tilt the rotors can give.
-        e_p = _clip_norm(p_ref - p_com, gp.pos_err_max)
-        e_v = _clip_norm(v_ref - v_com, gp.vel_err_max)
-        a_cmd = a_ref + gp.pos_kd * e_v + gp.pos_kp * e_p + gp.pos_ki * np.array(self.integral)
-        F_drag = -R @ (self._D_lin @ meas.v)
-        F_d = self.m_tot * (a_cmd - self.g_W) - F_drag
-        F_d, limited = limit_tilt(F_d, gp.tilt_max, gp.lift_min * self.m_tot * self.params.g)
-        if limited:
-            memo["int_u"] = np.zeros(3)  # conditional integration: no windup while limited
-        b3 = R[:, 2]
-        f = float(F_d @ b3)
-        b3_d = _unit(F_d)
-
-        # Thrust-direction command filter: smooth b3_d with its first two derivatives.
-        if not self.tilt_filter.ready:
-            self.tilt_filter.reset_to(b3_d)
-        memo["tilt_u"] = b3_d
-        y, dy, ddy = (np.array(v) for v in self.tilt_filter.output())
-        b3_f = _unit(y)
-        w_tilt = cross(b3_f, dy)         # angular velocity that turns b3_f (perpendicular part)
-        dw_tilt = cross(b3_f, ddy)
-        w_W = R @ meas.omega
-        alpha_tilt = gp.tilt_kp * cross(b3, b3_f) + gp.tilt_kd * (w_tilt - w_W) + dw_tilt
-        alpha_tilt_B = R.T @ alpha_tilt
-
-        # EE attitude: SO(3) PD with the reference's angular acceleration as feedforward.
-        e_R = so3_log(R_d @ ee.R.T)
-        w_E = R @ (meas.omega + ee.J_w @ meas.dq)
-        alpha_E = dw_d + gp.att_kp * e_R + gp.att_kd * (w_d - w_E)
-        b_a = (R.T @ alpha_E - ee.dJ_w @ meas.dq - cross(meas.omega, ee.J_w @ meas.dq))
-
-        # Rotational accelerations [dω_B (3), ddq (n)]: EE angular acceleration (3 rows) and
-        # body tilt about x_B, y_B (2 rows). Body yaw is left to the EE task.
-        n = self.n
-        A = np.zeros((3 + 2, 3 + n))
-        A[:3, :3] = np.eye(3)
-        A[:3, 3:] = ee.J_w
-        A[3, 0] = 1.0
-        A[4, 1] = 1.0
-        b = np.concatenate([b_a, alpha_tilt_B[:2]])
-        a_rot = np.linalg.lstsq(A, b, rcond=None)[0] if n != 2 else np.linalg.solve(A, b)
-
-        Q = self._known_forces(R, xi)
-        u = self._torques(M, h, Q, f, a_rot)
-        out = ControlOutput(u, self.lyapunov(meas, ref, ee, M, F_d), float(np.linalg.norm(e_E)),
-                            float(np.linalg.norm(e_R)))
-        return out, memo
-
-    def _offset_nominal(self, R_d: np.ndarray, thrust_dir: np.ndarray) -> np.ndarray:
-        """EE-CoM offset (W) when the body thrust axis is along ``thrust_dir`` and the wrist
-        produces the EE rotation ``R_d``."""
-        R_B = body_frame_for(_unit(thrust_dir), R_d[:, 1])
-        q = wrist_ik(R_B.T @ R_d)
-        com, tool = self.fast.com_and_tool_point_body(q)
-        return R_B @ (tool - com)
-
-    # ------------------------------------------------------------------ decoupled
-    def _decoupled(self, meas: Measurement, ref: Reference):
-        gp = self.params.decoupled
-        R = quat_to_rot(meas.quat / np.linalg.norm(meas.quat))
-        R_d = euler_to_rot(ref.euler)
-        memo = {}
-        # Arm inverse kinematics for a level UAV: yaw that lets the wrist produce R_d.
-        R_Bd = body_frame_for(np.array([0.0, 0.0, 1.0]), R_d[:, 1])
-        q_d = wrist_ik(R_Bd.T @ R_d)
-        psi_d = math.atan2(R_Bd[1, 0], R_Bd[0, 0])
-        p_d = ref.p - R_Bd @ self.fast.tool_point_body(q_d)
-        pose = np.concatenate([p_d, [psi_d]])
-        if not self.pose_filter.ready:
-            self.pose_filter.reset_to(pose)
-        # Unwrap the yaw reference next to the filter's state.
-        pose[3] = self.pose_filter.y[3] + math.remainder(pose[3] - self.pose_filter.y[3], 2 * math.pi)
-        memo["pose_u"] = pose
-        y, dy, ddy = (np.array(v) for v in self.pose_filter.output())
-        p_f, v_f, a_f = y[:3], dy[:3], ddy[:3]
-
-        # Geometric SE(3) controller (Lee, Leok, McClamroch) on the UAV with the total mass.
-        v_W = R @ meas.v
-        e_x = meas.p - p_f
-        e_v = v_W - v_f
-        memo["int_u"] = -e_x
-        memo["int_max"] = gp.i_max
-        F = self.m_tot * (-gp.kx * e_x - gp.kv * e_v + gp.ki * np.array(self.integral) + a_f - self.g_W)
-        f = float(F @ R[:, 2])
-        b3d = _unit(F)
-        b1c = np.array([math.cos(y[3]), math.sin(y[3]), 0.0])
-        b2d = _unit(cross(b3d, b1c))
-        Rc = np.column_stack([cross(b2d, b3d), b2d, b3d])
-        e_R = 0.5 * _vee(Rc.T @ R - R.T @ Rc)
-        W_d = np.array([0.0, 0.0, dy[3]])
-        e_W = meas.omega - R.T @ Rc @ W_d
-        J = np.diag([self.params.body.I.xx, self.params.body.I.yy, self.params.body.I.zz])
-        tau_B = -gp.kR * (J @ e_R) - gp.kW * (J @ e_W) + cross(meas.omega, J @ meas.omega)
-        tau_B += J @ (R.T @ Rc @ np.array([0.0, 0.0, ddy[3]]))
-
-        # Independent joint PD with the arm's own gravity compensation at the measured attitude.
-        _, _, M, _, ee = self._model_terms(meas)
-        G = self.fast.gravity(R.ravel(), meas.q)
-        Mm = M[6:, 6:]
-        tau_q = Mm @ (gp.joint_kp * (q_d - meas.q) - gp.joint_kd * meas.dq) + G[6:]
-        u = np.concatenate([[f], tau_B, tau_q])
-        e_E = ref.p - ee.p
-        out = ControlOutput(u, self.lyapunov(meas, ref, ee, M, F), float(np.linalg.norm(e_E)),
-                            float(np.linalg.norm(so3_log(R_d @ ee.R.T))))
-        return out, memo
 
     # ------------------------------------------------------------------ paper
     def _paper(self, meas: Measurement, ref: Reference):

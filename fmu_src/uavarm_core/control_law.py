@@ -1,0 +1,669 @@
+"""The coordinated and decoupled control laws as one scalar function each: one control step.
+
+A control step reads the measurement, the EE reference, the law's states, its gains and the
+filter coefficients for the step ``dt``, and returns the control input, the diagnostics, the
+states as the step starts (after a first-call reset) and the states advanced over ``dt``. It is
+written on the float API of :mod:`.scalar` (lists of scalars, :func:`~.scalar.select` for every
+data-dependent choice, no numpy), and it calls the traceable model recursions of
+:mod:`.fastdyn` (``mass_matrix_rec``, ``bias_force_rec``, ``ee_terms_rec``, ``com_body_rec``,
+``tool_point_body_rec``), so one trace covers the whole step:
+
+* on floats (:func:`coordinated_step`, :func:`decoupled_step` called with floats) it is the
+  readable reference of the law;
+* traced, it becomes straight-line generated code (Python or C), bit for bit the same floats.
+
+What each law does is in docs/controller.md; :class:`uavarm_core.controller.Controller` packs
+the inputs (:func:`kernel_inputs`), runs a step and unpacks it.
+
+Layouts (flat lists; ``n`` joints, ``S`` the law's state size):
+
+* inputs: the measurement ``p (3), quat (4), v (3), omega (3), q (n), dq (n)``, the reference
+  ``p, euler, v, euler_rate, a, euler_acc`` (3 each), the state (:data:`COORD_STATE` or
+  :data:`DECOUPLED_STATE`), the gains (:data:`COORD_GAINS` or :data:`DECOUPLED_GAINS`), the
+  shared scalars :data:`SHARED_PARAMS` and the filter coefficients (:data:`COORD_COEFFS` or
+  :data:`DECOUPLED_COEFFS`: exact transition matrices of the command filters over ``dt``,
+  row-major, and the low-pass factor);
+* outputs: ``u (4 + n)``, :data:`DIAGNOSTICS`, the state at the start of the step (``S``) and
+  the state after the step (``S``).
+"""
+from __future__ import annotations
+
+import math
+
+from .fastdyn import (
+    ChainConstants,
+    bias_force_rec,
+    com_body_rec,
+    ee_terms_rec,
+    mass_matrix_rec,
+    tool_point_body_rec,
+)
+from .scalar import asin, atan2, clamp, cos, fmax, fmin, remainder, select, sin, sqrt, tan
+
+TWO_PI = 2.0 * math.pi
+# Below this norm a direction is left as it is instead of normalised (as ``_unit`` did).
+UNIT_EPS = 1e-12
+# so3_log switches to its small-angle and near-pi forms this close to 0 and pi [rad].
+LOG_EPS = 1e-6
+# Below this desired-force norm [N] the attitude reference of eq. (53) is level.
+FORCE_EPS = 1e-9
+
+# Names once: the layouts of the kernel's flat inputs and outputs.
+MEAS_FIELDS = ("p", "quat", "v", "omega", "q", "dq")
+REF_FIELDS = ("p", "euler", "v", "euler_rate", "a", "euler_acc")
+COORD_GAINS = ("pos_kp", "pos_kd", "pos_ki", "pos_i_max", "pos_err_max", "vel_err_max",
+               "tilt_max", "lift_min", "offset_corr_max", "tilt_kp", "tilt_kd", "att_kp", "att_kd")
+DECOUPLED_GAINS = ("kx", "kv", "ki", "i_max", "kR", "kW", "joint_kp", "joint_kd")
+# Model scalars the law uses besides the chain recursions, and the paper's Lambda for V.
+SHARED_PARAMS = ("g", "m_tot", "drag.lin.x", "drag.lin.y", "drag.lin.z", "drag.rot.x",
+                 "drag.rot.y", "drag.rot.z", "arm.friction", "body.I.xx", "body.I.yy",
+                 "body.I.zz", "paper.lam", "dt")
+# (name, size) of the states; a "ready" flag is 1.0 once its filter has been reset.
+COORD_STATE = (("offset.y", 3), ("offset.dy", 3), ("offset.ddy", 3),
+               ("offset1.y", 3), ("offset1.dy", 3), ("offset1.ddy", 3),
+               ("tilt.y", 3), ("tilt.dy", 3), ("tilt.ddy", 3),
+               ("corr.y", 3), ("integral", 3),
+               ("offset.ready", 1), ("tilt.ready", 1), ("corr.ready", 1))
+DECOUPLED_STATE = (("pose.y", 4), ("pose.dy", 4), ("pose.ddy", 4), ("integral", 3),
+                   ("pose.ready", 1))
+COORD_COEFFS = (("offset.Phi", 9), ("offset1.Phi", 9), ("tilt.Phi", 9), ("corr.a", 1))
+DECOUPLED_COEFFS = (("pose.Phi", 9),)
+DIAGNOSTICS = ("V", "err_pos", "err_att")
+
+
+def layout_size(layout) -> int:
+    return sum(size for _, size in layout)
+
+
+def split(values, layout) -> dict:
+    """``values`` cut into the named pieces of ``layout`` (``(name, size)`` pairs)."""
+    out, k = {}, 0
+    for name, size in layout:
+        out[name] = list(values[k:k + size])
+        k += size
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Small vector algebra on lists of scalars; 3x3 matrices are flat row-major 9-lists.
+# ---------------------------------------------------------------------------------------------
+
+def _cross(a, b):
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+
+
+def _dot(a, b):
+    s = a[0] * b[0]
+    for k in range(1, len(a)):
+        s = s + a[k] * b[k]
+    return s
+
+
+def _norm(a):
+    return sqrt(_dot(a, a))
+
+
+def _add(a, b):
+    return [x + y for x, y in zip(a, b)]
+
+
+def _sub(a, b):
+    return [x - y for x, y in zip(a, b)]
+
+
+def _scale(s, a):
+    return [s * x for x in a]
+
+
+def _mv(M, v):
+    """``M v`` for a flat 3x3 ``M``."""
+    return [M[0] * v[0] + M[1] * v[1] + M[2] * v[2],
+            M[3] * v[0] + M[4] * v[1] + M[5] * v[2],
+            M[6] * v[0] + M[7] * v[1] + M[8] * v[2]]
+
+
+def _mtv(M, v):
+    """``M^T v`` for a flat 3x3 ``M``."""
+    return [M[0] * v[0] + M[3] * v[1] + M[6] * v[2],
+            M[1] * v[0] + M[4] * v[1] + M[7] * v[2],
+            M[2] * v[0] + M[5] * v[1] + M[8] * v[2]]
+
+
+def _mm(A, B):
+    """``A B``, flat 3x3."""
+    return [A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j] + A[3 * i + 2] * B[6 + j]
+            for i in range(3) for j in range(3)]
+
+
+def _mmt(A, B):
+    """``A B^T``, flat 3x3."""
+    return [A[3 * i] * B[3 * j] + A[3 * i + 1] * B[3 * j + 1] + A[3 * i + 2] * B[3 * j + 2]
+            for i in range(3) for j in range(3)]
+
+
+def _col(M, j):
+    return [M[j], M[3 + j], M[6 + j]]
+
+
+def _columns(c0, c1, c2):
+    """The flat 3x3 matrix with columns ``c0, c1, c2``."""
+    return [c0[0], c1[0], c2[0], c0[1], c1[1], c2[1], c0[2], c1[2], c2[2]]
+
+
+def _jac_times(J, dq, n):
+    """``J dq`` for a 3 x n row-major ``J``."""
+    return [_dot(J[k * n:(k + 1) * n], dq) for k in range(3)]
+
+
+def unit(v):
+    """``v / |v|``; ``v`` itself when ``|v| <= UNIT_EPS``."""
+    nv = _norm(v)
+    big = nv > UNIT_EPS
+    d = select(big, nv, 1.0)
+    return [select(big, x / d, x) for x in v]
+
+
+def clip_norm(v, limit):
+    """``v`` scaled down to the norm ``limit`` when it is longer."""
+    nv = _norm(v)
+    over = nv > limit
+    k = limit / select(over, nv, 1.0)
+    return [select(over, x * k, x) for x in v]
+
+
+def acos(c):
+    """``arccos c`` for ``c`` in [-1, 1], from the functions the generated code has.
+
+    ``1 - c`` and ``1 + c`` are exact where they matter (Sterbenz), so this is as accurate as
+    the C library's ``acos`` to about one rounding.
+    """
+    return atan2(sqrt((1.0 - c) * (1.0 + c)), c)
+
+
+# ---------------------------------------------------------------------------------------------
+# Rotations (MODEL.md conventions: R = Rz(psi) Ry(theta) Rx(phi), quaternion (w, x, y, z)).
+# ---------------------------------------------------------------------------------------------
+
+def quat_to_rot(quat):
+    """``R_WB`` (flat 3x3) of the normalised ``quat``; a zero quaternion gives the identity."""
+    n = _norm(quat)
+    d = select(n > 0.0, n, 1.0)
+    w, x, y, z = quat[0] / d, quat[1] / d, quat[2] / d, quat[3] / d
+    return [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+            2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+            2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)]
+
+
+def euler_to_rot(e):
+    """``Rz(psi) Ry(theta) Rx(phi)`` (eq. 12), flat 3x3."""
+    cf, sf, ct, st, cp, sp = cos(e[0]), sin(e[0]), cos(e[1]), sin(e[1]), cos(e[2]), sin(e[2])
+    # As the product of the three elementary rotations, so that it rounds as they do.
+    Rz = [cp, -sp, 0.0, sp, cp, 0.0, 0.0, 0.0, 1.0]
+    Ry = [ct, 0.0, st, 0.0, 1.0, 0.0, -st, 0.0, ct]
+    Rx = [1.0, 0.0, 0.0, 0.0, cf, -sf, 0.0, sf, cf]
+    return _mm(_mm(Rz, Ry), Rx)
+
+
+def rot_to_euler(R):
+    """ZYX Euler angles ``[phi, theta, psi]`` of a flat 3x3 rotation, theta in [-pi/2, pi/2]."""
+    return [atan2(R[7], R[8]), -asin(clamp(R[6], -1.0, 1.0)), atan2(R[3], R[0])]
+
+
+def euler_rate_matrix(e):
+    """``T(Theta)`` with ``dTheta/dt = T omega_body`` (eq. 13), flat 3x3."""
+    sp, cp, ct, tt = sin(e[0]), cos(e[0]), cos(e[1]), tan(e[1])
+    return [1.0, sp * tt, cp * tt, 0.0, cp, -sp, 0.0, sp / ct, cp / ct]
+
+
+def ee_angular_reference(euler, rate, acc):
+    """EE reference rotation ``R_d`` and its angular velocity and acceleration in W."""
+    sp, cp, st, ct = sin(euler[0]), cos(euler[0]), sin(euler[1]), cos(euler[1])
+    T_inv = [1.0, 0.0, -st, 0.0, cp, sp * ct, 0.0, -sp, cp * ct]
+    w_b = _mv(T_inv, rate)
+    # dT/dt along the Euler rates (T w_b = dTheta differentiated).
+    dphi, dth = rate[0], rate[1]
+    tt = tan(euler[1])
+    sec2 = 1.0 / (ct * ct)
+    dT = [0.0, cp * tt * dphi + sp * sec2 * dth, -sp * tt * dphi + cp * sec2 * dth,
+          0.0, -sp * dphi, -cp * dphi,
+          0.0, cp / ct * dphi + sp * st * sec2 * dth, -sp / ct * dphi + cp * st * sec2 * dth]
+    dw_b = _mv(T_inv, _sub(acc, _mv(dT, w_b)))
+    R_d = euler_to_rot(euler)
+    return R_d, _mv(R_d, w_b), _mv(R_d, dw_b)
+
+
+def so3_log(R):
+    """Rotation vector ``phi`` with ``R = exp([phi]x)``, ``|phi| <= pi`` (flat 3x3 ``R``)."""
+    c = clamp(0.5 * (R[0] + R[4] + R[8] - 1.0), -1.0, 1.0)
+    angle = acos(c)
+    w = [R[7] - R[5], R[2] - R[6], R[3] - R[1]]
+    small = angle < LOG_EPS
+    near_pi = math.pi - angle < LOG_EPS
+    # Near pi the antisymmetric part vanishes: the axis is the largest column of (R + I) / 2.
+    B = [0.5 * (R[k] + (1.0 if k in (0, 4, 8) else 0.0)) for k in range(9)]
+    pick1 = B[4] > B[0]
+    bk = select(pick1, B[4], B[0])
+    pick2 = B[8] > bk
+    colk = [select(pick2, B[3 * i + 2], select(pick1, B[3 * i + 1], B[3 * i])) for i in range(3)]
+    bkk = select(pick2, B[8], bk)
+    s = sqrt(fmax(bkk, 1e-300))
+    axis = [colk[0] / s, colk[1] / s, colk[2] / s]
+    k = angle / (2.0 * select(small, 1.0, sin(angle)))
+    return [select(small, 0.5 * w[i], select(near_pi, angle * axis[i], k * w[i])) for i in range(3)]
+
+
+# ---------------------------------------------------------------------------------------------
+# Filters and small solves.
+# ---------------------------------------------------------------------------------------------
+
+def command_filter_advance(P, u, y, dy, ddy):
+    """Third-order command filter moved over a step with ``u`` held (``P``: flat 3x3
+    transition of the deviation from ``u``, see :class:`uavarm_core.filters.CommandFilter`)."""
+    y1, dy1, ddy1 = [], [], []
+    for i in range(len(u)):
+        x0, x1, x2 = y[i] - u[i], dy[i], ddy[i]
+        y1.append(u[i] + P[0] * x0 + P[1] * x1 + P[2] * x2)
+        dy1.append(P[3] * x0 + P[4] * x1 + P[5] * x2)
+        ddy1.append(P[6] * x0 + P[7] * x1 + P[8] * x2)
+    return y1, dy1, ddy1
+
+
+def _reset(ready, state, value):
+    """A filter's state, or ``value`` when it has not been reset yet (``ready`` = 0)."""
+    r = ready > 0.5
+    return [select(r, s, v) for s, v in zip(state, value)]
+
+
+def _cholesky_solve3(A, b):
+    """``A x = b`` for a symmetric positive-definite 3x3 ``A`` (flat, upper triangle read)."""
+    l00 = sqrt(A[0])
+    l10 = A[1] / l00
+    l20 = A[2] / l00
+    l11 = sqrt(A[4] - l10 * l10)
+    l21 = (A[5] - l20 * l10) / l11
+    l22 = sqrt(A[8] - l20 * l20 - l21 * l21)
+    y0 = b[0] / l00
+    y1 = (b[1] - l10 * y0) / l11
+    y2 = (b[2] - l20 * y0 - l21 * y1) / l22
+    x2 = y2 / l22
+    x1 = (y1 - l21 * x2) / l11
+    x0 = (y0 - l10 * x1 - l20 * x2) / l00
+    return [x0, x1, x2]
+
+
+def _ldlt_solve(A, b, m):
+    """``A x = b`` for a symmetric positive-definite m x m ``A`` (row lists) by ``L D L^T``."""
+    L = [[0.0] * m for _ in range(m)]
+    d = [0.0] * m
+    for j in range(m):
+        Ld = [L[j][k] * d[k] for k in range(j)]
+        dj = A[j][j]
+        for k in range(j):
+            dj = dj - L[j][k] * Ld[k]
+        d[j] = dj
+        for i in range(j + 1, m):
+            lij = A[i][j]
+            for k in range(j):
+                lij = lij - L[i][k] * Ld[k]
+            L[i][j] = lij / dj
+    y = list(b)
+    for i in range(m):
+        for k in range(i):
+            y[i] = y[i] - L[i][k] * y[k]
+    x = [y[i] / d[i] for i in range(m)]
+    for i in range(m - 1, -1, -1):
+        for k in range(i + 1, m):
+            x[i] = x[i] - L[k][i] * x[k]
+    return x
+
+
+# ---------------------------------------------------------------------------------------------
+# Model terms and pieces shared by the laws.
+# ---------------------------------------------------------------------------------------------
+
+class _Model:
+    """The model terms at the measurement: R, xi, M (row lists), C xi + G, EE terms."""
+
+    def __init__(self, K: ChainConstants, g, meas):
+        n = K.n
+        self.n, self.nv = n, 6 + n
+        self.R = quat_to_rot(meas["quat"])
+        self.xi = meas["v"] + meas["omega"] + meas["dq"]
+        self.q, self.dq = meas["q"], meas["dq"]
+        flatM = mass_matrix_rec(K, self.q)
+        nv = self.nv
+        self.M = [flatM[i * nv:(i + 1) * nv] for i in range(nv)]
+        self._K, self._g = K, g
+        t = ee_terms_rec(K, self.R, meas["p"], self.q, self.xi)
+        k = 3 * n
+        self.p_E, self.R_WE, self.R_BE, self.r_E = t[0:3], t[3:12], t[12:21], t[21:24]
+        self.J_w, self.dJ_w = t[24:24 + k], t[24 + k:24 + 2 * k]
+        self.J_v, self.dJ_v = t[24 + 2 * k:24 + 3 * k], t[24 + 3 * k:24 + 4 * k]
+        self.euler_E = rot_to_euler(self.R_WE)
+
+    def bias(self):
+        """``C xi + G`` (nv)."""
+        return bias_force_rec(self._K, self._g, self.R, self.q, self.xi)
+
+    def gravity(self):
+        return bias_force_rec(self._K, self._g, self.R, self.q, [0.0] * self.nv)
+
+    def D_E(self):
+        """``D_E`` (6 x nv row lists) of eq. (20): ``[dp_E; dTheta_E] = D_E xi``."""
+        n, R, r = self.n, self.R, self.r_E
+        # Rr = R [r_E]x, row by row; the block of D_E is -Rr.
+        Rr = [[R[3 * i + 1] * r[2] - R[3 * i + 2] * r[1],
+               R[3 * i + 2] * r[0] - R[3 * i] * r[2],
+               R[3 * i] * r[1] - R[3 * i + 1] * r[0]] for i in range(3)]
+        RJv = [[R[3 * i] * self.J_v[j] + R[3 * i + 1] * self.J_v[n + j] + R[3 * i + 2] * self.J_v[2 * n + j]
+                for j in range(n)] for i in range(3)]
+        top = [R[3 * i:3 * i + 3] + [-x for x in Rr[i]] + RJv[i] for i in range(3)]
+        TRt = _mmt(euler_rate_matrix(self.euler_E), self.R_BE)
+        TJ = [[TRt[3 * i] * self.J_w[j] + TRt[3 * i + 1] * self.J_w[n + j] + TRt[3 * i + 2] * self.J_w[2 * n + j]
+               for j in range(n)] for i in range(3)]
+        bottom = [[0.0, 0.0, 0.0] + TRt[3 * i:3 * i + 3] + TJ[i] for i in range(3)]
+        return top + bottom
+
+
+def wrist_ik(R_rel):
+    """Joint angles ``q`` with ``Rx(q1) Ry(q2)`` closest to ``R_rel`` (exact when it has that form)."""
+    return [atan2(R_rel[7], R_rel[4]), atan2(R_rel[2], R_rel[0])]
+
+
+def body_frame_for(b3, y_E):
+    """Body rotation with thrust axis ``b3`` whose x axis is perpendicular to the EE y axis
+    (the yaw that lets the roll-tilt wrist produce the EE orientation exactly)."""
+    b1 = unit(_cross(y_E, b3))
+    return _columns(b1, _cross(b3, b1), b3)
+
+
+def offset_nominal(K, total_mass, R_d, thrust_dir):
+    """EE-CoM offset (W) when the thrust axis is along ``thrust_dir`` and the wrist produces
+    ``R_d``."""
+    R_B = body_frame_for(unit(thrust_dir), _col(R_d, 1))
+    q = wrist_ik(_mm([R_B[0], R_B[3], R_B[6], R_B[1], R_B[4], R_B[7], R_B[2], R_B[5], R_B[8]], R_d))
+    com = com_body_rec(K, total_mass, q)
+    tool = tool_point_body_rec(K, q)
+    return _mv(R_B, _sub(tool, com))
+
+
+def known_forces(m: _Model, sp):
+    """Generalised drag and joint friction the controller can predict (still air)."""
+    xi = m.xi
+    return ([-(sp["drag.lin.x"] * xi[0]), -(sp["drag.lin.y"] * xi[1]), -(sp["drag.lin.z"] * xi[2]),
+             -(sp["drag.rot.x"] * xi[3]), -(sp["drag.rot.y"] * xi[4]), -(sp["drag.rot.z"] * xi[5])]
+            + [-(sp["arm.friction"] * x) for x in xi[6:]])
+
+
+def torques(m: _Model, h, Q, f, a_rot):
+    """Body and joint torques that give the rotational accelerations ``a_rot`` (3 + n) under
+    thrust ``f``, from the full coupled model (all of M_1, M_c, C, G_e)."""
+    M, nv = m.M, m.nv
+    rhs = [-h[i] + Q[i] - _dot(M[i][3:], a_rot) for i in range(3)]
+    rhs[2] = rhs[2] + f
+    dv = _cholesky_solve3(M[0][:3] + M[1][:3] + M[2][:3], rhs)
+    tau = [_dot(M[i][:3], dv) + _dot(M[i][3:], a_rot) + h[i] - Q[i] for i in range(3, nv)]
+    return [f] + tau
+
+
+def limit_tilt(F, tilt_max, lift_min):
+    """Bound a desired force's tilt from vertical and its vertical part; 1.0 if bound."""
+    lift = lift_min > F[2]
+    Fz = select(lift, lift_min, F[2])
+    nh = sqrt(F[0] * F[0] + F[1] * F[1])
+    h_max = tan(tilt_max) * Fz
+    tilt = nh > h_max
+    k = h_max / select(tilt, nh, 1.0)
+    limited = select(lift, 1.0, select(tilt, 1.0, 0.0))
+    return [select(tilt, F[0] * k, F[0]), select(tilt, F[1] * k, F[1]), Fz], limited
+
+
+def attitude_reference(F_d, psi):
+    """Roll and pitch ``[phi_r, theta_r]`` that point the thrust axis along ``F_d`` (W) at yaw
+    ``psi`` (eq. 53, exact ZYX form); level when ``|F_d| < FORCE_EPS``."""
+    f = _norm(F_d)
+    none = f < FORCE_EPS
+    s, c = sin(psi), cos(psi)
+    phi = asin(clamp((F_d[0] * s - F_d[1] * c) / select(none, 1.0, f), -1.0, 1.0))
+    theta = atan2(F_d[0] * c + F_d[1] * s, F_d[2])
+    return [select(none, 0.0, phi), select(none, 0.0, theta)]
+
+
+def lyapunov(m: _Model, ref, F_d, lam):
+    """``V = V1 + V2 + V3`` (eq. 43, as interpreted in docs/controller.md).
+
+    ``V1 = 1/2 e_p^T e_p``; ``V2 = 1/2 s^T M s`` with the filtered error ``s = xi_r - xi``,
+    ``xi_r = D_E^+ (dx_Ed + Lambda e_p)``, ``D_E^+ = D_E^T (D_E D_E^T)^-1``;
+    ``V3 = 1/2 |theta_r - [phi, theta]|^2`` with ``theta_r`` pointing the thrust along ``F_d``.
+    """
+    e = _sub(ref["p"], m.p_E) + [remainder(a - b, TWO_PI) for a, b in zip(ref["euler"], m.euler_E)]
+    D = m.D_E()
+    nv = m.nv
+    DDt = [[_dot(D[i], D[j]) for j in range(6)] for i in range(6)]
+    dx_d = ref["v"] + ref["euler_rate"]
+    y = _ldlt_solve(DDt, [dx_d[k] + lam * e[k] for k in range(6)], 6)
+    xi_r = [_dot([D[k][j] for k in range(6)], y) for j in range(nv)]
+    s = _sub(xi_r, m.xi)
+    Ms = [_dot(s, [m.M[i][j] for i in range(nv)]) for j in range(nv)]
+    V = 0.5 * _dot(e, e) + 0.5 * _dot(Ms, s)
+    eul = rot_to_euler(m.R)
+    th_r = attitude_reference(F_d, eul[2])
+    eta = [th_r[0] - eul[0], th_r[1] - eul[1]]
+    return V + 0.5 * _dot(eta, eta)
+
+
+# ---------------------------------------------------------------------------------------------
+# The laws.
+# ---------------------------------------------------------------------------------------------
+
+def _unpack(values, n, state_layout, gains, coeff_layout):
+    meas_layout = (("p", 3), ("quat", 4), ("v", 3), ("omega", 3), ("q", n), ("dq", n))
+    ref_layout = tuple((f, 3) for f in REF_FIELDS)
+    layout = ([("m." + k, s) for k, s in meas_layout] + [("r." + k, s) for k, s in ref_layout]
+              + [("s." + k, s) for k, s in state_layout] + [("g." + k, 1) for k in gains]
+              + [("p." + k, 1) for k in SHARED_PARAMS] + [("c." + k, s) for k, s in coeff_layout])
+    if len(values) != layout_size(layout):
+        raise ValueError(f"control step: {len(values)} inputs, the layout has {layout_size(layout)}")
+    d = split(values, layout)
+    pick = lambda pre: {k[len(pre):]: v for k, v in d.items() if k.startswith(pre)}  # noqa: E731
+    sc = lambda pre: {k: v[0] for k, v in pick(pre).items()}  # noqa: E731
+    return pick("m."), pick("r."), pick("s."), sc("g."), sc("p."), pick("c.")
+
+
+def input_size(n: int, mode: str) -> int:
+    st, gains, co = _LAYOUTS[mode]
+    return 13 + 2 * n + 18 + layout_size(st) + len(gains) + len(SHARED_PARAMS) + layout_size(co)
+
+
+def coordinated_step(K: ChainConstants, values):
+    """One step of the coordinated law (docs/controller.md); ``values`` and the result as in
+    the module docstring."""
+    n = K.n
+    meas, ref, st, gp, sp, co = _unpack(values, n, COORD_STATE, COORD_GAINS, COORD_COEFFS)
+    g, m_tot = sp["g"], sp["m_tot"]
+    m = _Model(K, g, meas)
+    R, xi = m.R, m.xi
+    h = m.bias()
+    R_d, w_d, dw_d = ee_angular_reference(ref["euler"], ref["euler_rate"], ref["euler_acc"])
+
+    # Offset EE - CoM predicted from the reference alone, in two passes (docs/controller.md):
+    # pass 0 points the thrust along the EE reference acceleration; pass 1 adds the CoM
+    # acceleration that pass 0's filtered offset asks for. Pass 1 reads only pass 0's filter,
+    # so no loop closes through the non-minimum-phase offset response.
+    a_thrust = [ref["a"][0], ref["a"][1], ref["a"][2] + g]
+    d_0 = offset_nominal(K, m_tot, R_d, a_thrust)
+    zero3 = [0.0, 0.0, 0.0]
+    r_off = st["offset.ready"][0]
+    o_y, o_dy, o_ddy = (_reset(r_off, st["offset.y"], d_0), _reset(r_off, st["offset.dy"], zero3),
+                        _reset(r_off, st["offset.ddy"], zero3))
+    o1_y, o1_dy, o1_ddy = (_reset(r_off, st["offset1.y"], d_0), _reset(r_off, st["offset1.dy"], zero3),
+                           _reset(r_off, st["offset1.ddy"], zero3))
+    d_nom = offset_nominal(K, m_tot, R_d, _sub(a_thrust, o_ddy))
+    # Bound the tilt-induced part: on references faster than the offset's right-half-plane
+    # zero it would ask for more than the thrust can give.
+    corr = _sub(d_nom, d_0)
+    n_corr = _norm(corr)
+    over = n_corr > gp["offset_corr_max"]
+    kc = gp["offset_corr_max"] / select(over, n_corr, 1.0)
+    d_nom = [select(over, d_0[i] + corr[i] * kc, d_nom[i]) for i in range(3)]
+    dd_f, ddd_f = o1_dy, o1_ddy
+
+    # Measured CoM and offset.
+    c_B = com_body_rec(K, m_tot, m.q)
+    p_com = _add(meas["p"], _mv(R, c_B))
+    Mxi = [_dot(m.M[i], xi) for i in range(3)]
+    v_com = [x / m_tot for x in _mv(R, Mxi)]
+    d_meas = _sub(m.p_E, p_com)
+    corr_u = _sub(d_meas, d_nom)
+    d_corr = _reset(st["corr.ready"][0], st["corr.y"], corr_u)
+
+    # CoM loop with integral action on the EE position error; large errors enter bounded.
+    e_E = _sub(ref["p"], m.p_E)
+    p_ref = _sub(_sub(ref["p"], d_nom), d_corr)
+    v_ref = _sub(ref["v"], dd_f)
+    a_ref = _sub(ref["a"], ddd_f)
+    e_p = clip_norm(_sub(p_ref, p_com), gp["pos_err_max"])
+    e_v = clip_norm(_sub(v_ref, v_com), gp["vel_err_max"])
+    I = st["integral"]
+    a_cmd = [a_ref[i] + gp["pos_kd"] * e_v[i] + gp["pos_kp"] * e_p[i] + gp["pos_ki"] * I[i]
+             for i in range(3)]
+    v = meas["v"]
+    F_drag = [-x for x in _mv(R, [sp["drag.lin.x"] * v[0], sp["drag.lin.y"] * v[1], sp["drag.lin.z"] * v[2]])]
+    a_g = [a_cmd[0], a_cmd[1], a_cmd[2] + g]
+    F_d = [m_tot * a_g[i] - F_drag[i] for i in range(3)]
+    F_d, limited = limit_tilt(F_d, gp["tilt_max"], gp["lift_min"] * m_tot * g)
+    b3 = _col(R, 2)
+    f = _dot(F_d, b3)
+    b3_d = unit(F_d)
+
+    # Thrust-direction command filter: b3_d smoothed, with its first two derivatives.
+    r_tilt = st["tilt.ready"][0]
+    t_y, t_dy, t_ddy = (_reset(r_tilt, st["tilt.y"], b3_d), _reset(r_tilt, st["tilt.dy"], zero3),
+                        _reset(r_tilt, st["tilt.ddy"], zero3))
+    b3_f = unit(t_y)
+    w_tilt = _cross(b3_f, t_dy)   # angular velocity that turns b3_f (perpendicular part)
+    dw_tilt = _cross(b3_f, t_ddy)
+    w_W = _mv(R, meas["omega"])
+    cb = _cross(b3, b3_f)
+    alpha_tilt = [gp["tilt_kp"] * cb[i] + gp["tilt_kd"] * (w_tilt[i] - w_W[i]) + dw_tilt[i]
+                  for i in range(3)]
+    alpha_tilt_B = _mtv(R, alpha_tilt)
+
+    # EE attitude: SO(3) PD with the reference's angular acceleration as feedforward.
+    e_R = so3_log(_mmt(R_d, m.R_WE))
+    Jdq = _jac_times(m.J_w, m.dq, n)
+    w_E = _mv(R, _add(meas["omega"], Jdq))
+    alpha_E = [dw_d[i] + gp["att_kp"] * e_R[i] + gp["att_kd"] * (w_d[i] - w_E[i]) for i in range(3)]
+    b_a = _sub(_sub(_mtv(R, alpha_E), _jac_times(m.dJ_w, m.dq, n)), _cross(meas["omega"], Jdq))
+
+    # Rotational accelerations [domega_B (3), ddq (n)] from the EE angular acceleration
+    # (domega_B + J_w ddq = b_a) and the body tilt about x_B, y_B (domega_x, domega_y given):
+    # the first two rows leave J_w[0:2] ddq = b_a[0:2] - alpha_tilt_B, the third gives domega_z.
+    a_rot = _rotational_accelerations(m.J_w, b_a, alpha_tilt_B, n)
+
+    Q = known_forces(m, sp)
+    u = torques(m, h, Q, f, a_rot)
+    V = lyapunov(m, ref, F_d, sp["paper.lam"])
+
+    # States advanced over the step.
+    dt = sp["dt"]
+    int_e = [select(limited > 0.5, 0.0, e) for e in e_E]  # no windup while a limit is active
+    lim = gp["pos_i_max"]
+    I_next = [fmin(fmax(I[i] + dt * int_e[i], -lim), lim) for i in range(3)]
+    o_next = command_filter_advance(co["offset.Phi"], d_0, o_y, o_dy, o_ddy)
+    o1_next = command_filter_advance(co["offset1.Phi"], d_nom, o1_y, o1_dy, o1_ddy)
+    t_next = command_filter_advance(co["tilt.Phi"], b3_d, t_y, t_dy, t_ddy)
+    a = co["corr.a"][0]
+    corr_next = [d_corr[i] + a * (corr_u[i] - d_corr[i]) for i in range(3)]
+    ready = [1.0, 1.0, 1.0]
+    now = o_y + o_dy + o_ddy + o1_y + o1_dy + o1_ddy + t_y + t_dy + t_ddy + d_corr + I + ready
+    nxt = (o_next[0] + o_next[1] + o_next[2] + o1_next[0] + o1_next[1] + o1_next[2]
+           + t_next[0] + t_next[1] + t_next[2] + corr_next + I_next + ready)
+    return u + [V, _norm(e_E), _norm(e_R)] + now + nxt
+
+
+def _rotational_accelerations(J_w, b_a, alpha_B, n):
+    if n != 2:
+        raise ValueError(f"the coordinated law needs a 2-joint wrist, this chain has {n} joints")
+    # J_w[0:2] ddq = r by elimination (the roll-tilt wrist has J_w[:, 0] = x_B, so this is
+    # a triangular system; singular only at q1 = +-90 deg).
+    a00, a01, a10, a11 = J_w[0], J_w[1], J_w[2], J_w[3]
+    r0, r1 = b_a[0] - alpha_B[0], b_a[1] - alpha_B[1]
+    l10 = a10 / a00
+    ddq1 = (r1 - l10 * r0) / (a11 - l10 * a01)
+    ddq0 = (r0 - a01 * ddq1) / a00
+    dwz = b_a[2] - (J_w[4] * ddq0 + J_w[5] * ddq1)
+    return [alpha_B[0], alpha_B[1], dwz, ddq0, ddq1]
+
+
+def decoupled_step(K: ChainConstants, values):
+    """One step of the decoupled baseline (docs/controller.md); layouts as in the module
+    docstring."""
+    n = K.n
+    meas, ref, st, gp, sp, co = _unpack(values, n, DECOUPLED_STATE, DECOUPLED_GAINS, DECOUPLED_COEFFS)
+    g, m_tot = sp["g"], sp["m_tot"]
+    m = _Model(K, g, meas)
+    R = m.R
+    R_d = euler_to_rot(ref["euler"])
+    # Arm inverse kinematics for a level UAV: the yaw that lets the wrist produce R_d.
+    R_Bd = body_frame_for([0.0, 0.0, 1.0], _col(R_d, 1))
+    q_d = wrist_ik(_mm([R_Bd[0], R_Bd[3], R_Bd[6], R_Bd[1], R_Bd[4], R_Bd[7], R_Bd[2], R_Bd[5], R_Bd[8]], R_d))
+    psi_d = atan2(R_Bd[3], R_Bd[0])
+    p_d = _sub(ref["p"], _mv(R_Bd, tool_point_body_rec(K, q_d)))
+    pose = p_d + [psi_d]
+    r = st["pose.ready"][0]
+    zero4 = [0.0] * 4
+    y, dy, ddy = _reset(r, st["pose.y"], pose), _reset(r, st["pose.dy"], zero4), _reset(r, st["pose.ddy"], zero4)
+    # Unwrap the yaw reference next to the filter's state.
+    pose[3] = y[3] + remainder(pose[3] - y[3], TWO_PI)
+    p_f, v_f, a_f = y[:3], dy[:3], ddy[:3]
+
+    # Geometric SE(3) controller (Lee, Leok, McClamroch) on the UAV with the total mass.
+    v_W = _mv(R, meas["v"])
+    e_x = _sub(meas["p"], p_f)
+    e_v = _sub(v_W, v_f)
+    I = st["integral"]
+    F = [m_tot * ((-gp["kx"]) * e_x[i] - gp["kv"] * e_v[i] + gp["ki"] * I[i] + a_f[i]
+                  - (-g if i == 2 else 0.0)) for i in range(3)]
+    f = _dot(F, _col(R, 2))
+    b3d = unit(F)
+    b1c = [cos(y[3]), sin(y[3]), 0.0]
+    b2d = unit(_cross(b3d, b1c))
+    Rc = _columns(_cross(b2d, b3d), b2d, b3d)
+    RcR = [a - b for a, b in zip(_mm(_transpose(Rc), R), _mm(_transpose(R), Rc))]
+    e_R = [0.5 * RcR[7], 0.5 * RcR[2], 0.5 * RcR[3]]
+    RtRc = _mm(_transpose(R), Rc)
+    om = meas["omega"]
+    e_W = _sub(om, _mv(RtRc, [0.0, 0.0, dy[3]]))
+    J = [sp["body.I.xx"], sp["body.I.yy"], sp["body.I.zz"]]
+    Jom = [J[i] * om[i] for i in range(3)]
+    gyro = _cross(om, Jom)
+    ff = _mv(RtRc, [0.0, 0.0, ddy[3]])
+    tau_B = [(-gp["kR"]) * (J[i] * e_R[i]) - gp["kW"] * (J[i] * e_W[i]) + gyro[i] + J[i] * ff[i]
+             for i in range(3)]
+
+    # Independent joint PD with the arm's own gravity compensation at the measured attitude.
+    G = m.gravity()
+    pd = [gp["joint_kp"] * (q_d[i] - m.q[i]) - gp["joint_kd"] * m.dq[i] for i in range(n)]
+    tau_q = [_dot(m.M[6 + i][6:], pd) + G[6 + i] for i in range(n)]
+    u = [f] + tau_B + tau_q
+    e_E = _sub(ref["p"], m.p_E)
+    V = lyapunov(m, ref, F, sp["paper.lam"])
+    err_att = _norm(so3_log(_mmt(R_d, m.R_WE)))
+
+    dt = sp["dt"]
+    lim = gp["i_max"]
+    I_next = [fmin(fmax(I[i] + dt * (-e_x[i]), -lim), lim) for i in range(3)]
+    p_next = command_filter_advance(co["pose.Phi"], pose, y, dy, ddy)
+    now = y + dy + ddy + I + [1.0]
+    nxt = p_next[0] + p_next[1] + p_next[2] + I_next + [1.0]
+    return u + [V, _norm(e_E), err_att] + now + nxt
+
+
+def _transpose(A):
+    return [A[0], A[3], A[6], A[1], A[4], A[7], A[2], A[5], A[8]]
+
+
+_LAYOUTS = {"coordinated": (COORD_STATE, COORD_GAINS, COORD_COEFFS),
+            "decoupled": (DECOUPLED_STATE, DECOUPLED_GAINS, DECOUPLED_COEFFS)}
+STEPS = {"coordinated": coordinated_step, "decoupled": decoupled_step}

@@ -18,8 +18,11 @@ import uavarm_boot
 if getattr(uavarm_boot, "BOOT_API", 0) < 2:
     raise ImportError(f"uavarm_boot at {uavarm_boot.__file__} is too old (BOOT_API < 2)")
 boot = uavarm_boot.load_bundled(__file__, "uavarm_boot")  # this FMU's own copy
-core = boot.load_bundled(__file__, "uavarm_core", submodules=("fmi_support", "closed_loop", "controller"))
+core = boot.load_bundled(__file__, "uavarm_core", submodules=("fmi_support", "controller", "control_law"))
 fmi = core.fmi_support
+# The law's flat outputs (u, then control_law.DIAGNOSTICS) under their FMU names.
+_DIAGNOSTIC_NAMES = {"V": "lyapunov.V", "err_pos": "err.pos", "err_att": "err.att",
+                     "V1": "lyapunov.V1", "V2": "lyapunov.V2", "V3": "lyapunov.V3"}
 
 
 class UAVARMController(boot.CoreSlave):
@@ -34,6 +37,8 @@ class UAVARMController(boot.CoreSlave):
         self._y = None             # outputs for the current inputs and state
         self._last_valid = None    # the last outputs the law produced
         self._t = 0.0              # current communication point
+        # The controller's flat inputs are its input variables in registration order.
+        self._out_names = tuple(fmi.U_NAMES) + tuple(_DIAGNOSTIC_NAMES[k] for k in core.control_law.DIAGNOSTICS)
 
     def _build_controller(self):
         values = self.param_values()
@@ -50,9 +55,9 @@ class UAVARMController(boot.CoreSlave):
                 self._provisional = (None, None)
         return self._provisional[0]
 
-    def _meas_ref(self):
-        return (core.closed_loop.measurement_from_outputs(self._inputs),
-                fmi.reference_from_inputs(self._inputs))
+    def _flat_inputs(self):
+        inputs = self._inputs
+        return [inputs[name] for name in self._input_names]
 
     # -- hooks -------------------------------------------------------------------------------
 
@@ -85,12 +90,12 @@ class UAVARMController(boot.CoreSlave):
             self._y = held
             return held
         try:
-            out = ctrl.output(*self._meas_ref())
+            y = ctrl.output_values(self._flat_inputs())
         except Exception as exc:  # ControllerError, or a law that is not available
             self._warning(f"controller at {when}: {type(exc).__name__}: {exc}; outputs held at their last valid values")
             self._y = held
             return held
-        self._y = self._last_valid = fmi.controller_outputs(out)
+        self._y = self._last_valid = dict(zip(self._out_names, y))
         return self._y
 
     def _output(self, name):
@@ -98,7 +103,7 @@ class UAVARMController(boot.CoreSlave):
 
     def _step(self, t, h):
         try:
-            self._ctrl.advance(*self._meas_ref(), h)
+            self._ctrl.advance_values(self._flat_inputs(), h)
         except Exception as exc:  # ControllerError, or a law that is not available
             why = str(exc) if isinstance(exc, core.controller.ControllerError) else f"{type(exc).__name__}: {exc}"
             self._error(f"step at t = {boot.fmt_time(t)} s refused: {why}; state unchanged")

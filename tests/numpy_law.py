@@ -246,7 +246,7 @@ class NumpyController:
             u[0] = self.m_tot * self.params.g
             self._last = {}
             self._last_key = self._key(meas, ref)
-            return ControlOutput(u, 0.0, 0.0, 0.0)
+            return ControlOutput(u, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         mode = self.params.mode
         if mode == 0:
             out, memo = self._coordinated(meas, ref)
@@ -317,9 +317,11 @@ class NumpyController:
         tau = M[3:, :3] @ dv + M[3:, 3:] @ a_rot + h[3:] - Q[3:]
         return np.concatenate([[f], tau])
 
-    def lyapunov(self, meas: Measurement, ref: Reference, ee, M=None, F_d=None) -> float:
-        """The paper's ``V = V1 + V2 + V3`` (eq. 43) along this law's run."""
-        return paper_lyapunov(self, meas, ref, ee, M, F_d)
+    def lyapunov(self, ref: Reference, ee, R: np.ndarray, Theta_r: np.ndarray):
+        """The paper's ``(V1, V2, V3, V)`` with the mode's own UAV attitude reference."""
+        lam = self.params.paper.lam
+        return paper_V(ee, ref, rot_to_euler(R), Theta_r, getattr(self.params.paper, "lam_p", lam),
+                       getattr(self.params.paper, "lam_att", lam))
 
     # ------------------------------------------------------------------ coordinated
     def _coordinated(self, meas: Measurement, ref: Reference):
@@ -414,8 +416,8 @@ class NumpyController:
 
         Q = self._known_forces(R, xi)
         u = self._torques(M, h, Q, f, a_rot)
-        out = ControlOutput(u, self.lyapunov(meas, ref, ee, M, F_d), float(np.linalg.norm(e_E)),
-                            float(np.linalg.norm(e_R)))
+        V1, V2, V3, V = self.lyapunov(ref, ee, R, thrust_attitude_reference(F_d, math.atan2(R[1, 0], R[0, 0])))
+        out = ControlOutput(u, V, float(np.linalg.norm(e_E)), float(np.linalg.norm(e_R)), V1, V2, V3)
         return out, memo
 
     def _offset_nominal(self, R_d: np.ndarray, thrust_dir: np.ndarray) -> np.ndarray:
@@ -472,70 +474,41 @@ class NumpyController:
         tau_q = Mm @ (gp.joint_kp * (q_d - meas.q) - gp.joint_kd * meas.dq) + G[6:]
         u = np.concatenate([[f], tau_B, tau_q])
         e_E = ref.p - ee.p
-        out = ControlOutput(u, self.lyapunov(meas, ref, ee, M, F), float(np.linalg.norm(e_E)),
-                            float(np.linalg.norm(so3_log(R_d @ ee.R.T))))
+        V1, V2, V3, V = self.lyapunov(ref, ee, R, rot_to_euler(Rc))
+        out = ControlOutput(u, V, float(np.linalg.norm(e_E)),
+                            float(np.linalg.norm(so3_log(R_d @ ee.R.T))), V1, V2, V3)
         return out, memo
 
-    # ------------------------------------------------------------------ paper
 
 def _vee(S: np.ndarray) -> np.ndarray:
     return np.array([S[2, 1], S[0, 2], S[1, 0]])
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
-    return np.array([math.remainder(float(v), 2.0 * math.pi) for v in a])
+    """Angles wrapped to (-pi, pi]."""
+    w = np.array([math.remainder(float(v), 2.0 * math.pi) for v in a])
+    return np.where(w <= -math.pi, w + 2.0 * math.pi, w)
 
 
-def attitude_reference(F_d: np.ndarray, psi: float) -> np.ndarray:
-    """Roll and pitch ``[phi_r, theta_r]`` that point the thrust axis along ``F_d`` (W) at yaw
-    ``psi`` (eq. 53, exact ZYX form): ``R(phi_r, theta_r, psi) e_z = F_d / |F_d|``."""
+def thrust_attitude_reference(F_d: np.ndarray, psi: float) -> np.ndarray:
+    """``[phi_r, theta_r, psi]`` with ``R(phi_r, theta_r, psi) e_z = F_d / |F_d|``; level
+    without a force."""
     f = float(np.linalg.norm(F_d))
     if f < 1e-9:
-        return np.zeros(2)
+        return np.array([0.0, 0.0, psi])
     s, c = math.sin(psi), math.cos(psi)
     phi = math.asin(max(-1.0, min(1.0, (F_d[0] * s - F_d[1] * c) / f)))
     theta = math.atan2(F_d[0] * c + F_d[1] * s, F_d[2])
-    return np.array([phi, theta])
+    return np.array([phi, theta, psi])
 
 
-def pose_error(ee, ref: Reference) -> np.ndarray:
-    """``e_p = x_Ed - x_E`` with ``x = [p; Theta]`` (eq. 26); Euler differences wrapped."""
-    return np.concatenate([ref.p - ee.p, _wrap(ref.euler - ee.euler)])
-
-
-def paper_filtered_terms(ctrl: NumpyController, ee, ref: Reference, xi: np.ndarray, with_rate: bool = True):
-    """``e_p`` (26), ``xi_r``, ``dxi_r/dt`` and the joint-space filtered error ``s = xi_r - xi``
-    whose task-space image is ``r_E = de_p/dt + Lambda e_p = D_E s`` (eq. 34)."""
-    lam = ctrl.params.paper.lam
-    e = pose_error(ee, ref)
-    dx_d = np.concatenate([ref.v, ref.euler_rate])
-    ddx_d = np.concatenate([ref.a, ref.euler_acc])
-    D = ee.D_E
-    # D_E has full row rank away from the wrist singularity: D^+ = D^T (D D^T)^-1.
-    D_pinv = np.linalg.solve(D @ D.T, D).T
-    de = dx_d - ee.D_E @ xi
-    xi_r = D_pinv @ (dx_d + lam * e)
-    dxi_r = D_pinv @ (ddx_d + lam * de - ee.dD_E @ xi) if with_rate else None
-    return e, de, xi_r, dxi_r, xi_r - xi
-
-
-def paper_lyapunov(ctrl: NumpyController, meas: Measurement, ref: Reference, ee,
-                   M: np.ndarray | None = None, F_d: np.ndarray | None = None) -> float:
-    """``V = V1 + V2 + V3`` (eq. 43, as interpreted in docs/controller.md).
-
-    ``V1 = 1/2 e_p^T e_p``; ``V2 = 1/2 s^T M s`` with the filtered error ``s = xi_r - xi``;
-    ``V3 = 1/2 |theta_r - [phi, theta]|^2`` with ``theta_r`` the roll/pitch that points the
-    thrust along the law's desired force ``F_d`` (eq. 53); without ``F_d``, ``V3 = 0``.
-    """
-    xi = meas.xi
-    if M is None:
-        M = ctrl.fast.mass_matrix(meas.q)
-    e, _, _, _, s = paper_filtered_terms(ctrl, ee, ref, xi, with_rate=False)
-    V = 0.5 * float(e @ e) + 0.5 * float(s @ M @ s)
-    if F_d is not None:
-        R = quat_to_rot(meas.quat / np.linalg.norm(meas.quat))
-        eul = rot_to_euler(R)
-        eta = attitude_reference(F_d, float(eul[2])) - eul[:2]
-        V += 0.5 * float(eta @ eta)
-    return V
-
+def paper_V(ee, ref: Reference, Theta: np.ndarray, Theta_r: np.ndarray, lam_p: float, lam_att: float):
+    """``(V1, V2, V3, V)`` of the paper (eqs. 26-43) on numpy: ``e_p`` and ``e_v`` actual minus
+    desired with the position parts in EE axes, ``r_E = Lambda e_p + e_v``."""
+    e_p = np.concatenate([ee.R.T @ (ee.p - ref.p), _wrap(ee.euler - ref.euler)])
+    e_v = np.concatenate([ee.R.T @ (ee.rate[:3] - ref.v), ee.rate[3:] - ref.euler_rate])
+    lam = np.array([lam_p] * 3 + [lam_att] * 3)
+    r_E = lam * e_p + e_v
+    e_T = _wrap(Theta - Theta_r)
+    V1, V2, V3 = 0.5 * float(e_p @ e_p), 0.5 * float(e_T @ e_T), 0.5 * float(r_E @ r_E)
+    return V1, V2, V3, V1 + V2 + V3

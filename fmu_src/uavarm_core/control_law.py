@@ -38,6 +38,7 @@ from .fastdyn import (
     mass_matrix_rec,
     tool_point_body_rec,
 )
+from .lyapunov import paper_lyapunov
 from .scalar import asin, atan2, clamp, cos, fmax, fmin, remainder, select, sin, sqrt, tan
 
 TWO_PI = 2.0 * math.pi
@@ -57,7 +58,7 @@ DECOUPLED_GAINS = ("kx", "kv", "ki", "i_max", "kR", "kW", "joint_kp", "joint_kd"
 # Model scalars the law uses besides the chain recursions, and the paper's Lambda for V.
 SHARED_PARAMS = ("g", "m_tot", "drag.lin.x", "drag.lin.y", "drag.lin.z", "drag.rot.x",
                  "drag.rot.y", "drag.rot.z", "arm.friction", "body.I.xx", "body.I.yy",
-                 "body.I.zz", "paper.lam", "dt")
+                 "body.I.zz", "paper.lam_p", "paper.lam_att", "dt")
 # (name, size) of the states; a "ready" flag is 1.0 once its filter has been reset.
 COORD_STATE = (("offset.y", 3), ("offset.dy", 3), ("offset.ddy", 3),
                ("offset1.y", 3), ("offset1.dy", 3), ("offset1.ddy", 3),
@@ -68,7 +69,7 @@ DECOUPLED_STATE = (("pose.y", 4), ("pose.dy", 4), ("pose.ddy", 4), ("integral", 
                    ("pose.ready", 1))
 COORD_COEFFS = (("offset.Phi", 9), ("offset1.Phi", 9), ("tilt.Phi", 9), ("corr.a", 1))
 DECOUPLED_COEFFS = (("pose.Phi", 9),)
-DIAGNOSTICS = ("V", "err_pos", "err_att")
+DIAGNOSTICS = ("V", "err_pos", "err_att", "V1", "V2", "V3")
 
 
 def layout_size(layout) -> int:
@@ -291,32 +292,6 @@ def _cholesky_solve3(A, b):
     return [x0, x1, x2]
 
 
-def _ldlt_solve(A, b, m):
-    """``A x = b`` for a symmetric positive-definite m x m ``A`` (row lists) by ``L D L^T``."""
-    L = [[0.0] * m for _ in range(m)]
-    d = [0.0] * m
-    for j in range(m):
-        Ld = [L[j][k] * d[k] for k in range(j)]
-        dj = A[j][j]
-        for k in range(j):
-            dj = dj - L[j][k] * Ld[k]
-        d[j] = dj
-        for i in range(j + 1, m):
-            lij = A[i][j]
-            for k in range(j):
-                lij = lij - L[i][k] * Ld[k]
-            L[i][j] = lij / dj
-    y = list(b)
-    for i in range(m):
-        for k in range(i):
-            y[i] = y[i] - L[i][k] * y[k]
-    x = [y[i] / d[i] for i in range(m)]
-    for i in range(m - 1, -1, -1):
-        for k in range(i + 1, m):
-            x[i] = x[i] - L[k][i] * x[k]
-    return x
-
-
 # ---------------------------------------------------------------------------------------------
 # Model terms and pieces shared by the laws.
 # ---------------------------------------------------------------------------------------------
@@ -429,27 +404,14 @@ def attitude_reference(F_d, psi):
     return [select(none, 0.0, phi), select(none, 0.0, theta)]
 
 
-def lyapunov(m: _Model, ref, F_d, lam):
-    """``V = V1 + V2 + V3`` (eq. 43, as interpreted in docs/controller.md).
-
-    ``V1 = 1/2 e_p^T e_p``; ``V2 = 1/2 s^T M s`` with the filtered error ``s = xi_r - xi``,
-    ``xi_r = D_E^+ (dx_Ed + Lambda e_p)``, ``D_E^+ = D_E^T (D_E D_E^T)^-1``;
-    ``V3 = 1/2 |theta_r - [phi, theta]|^2`` with ``theta_r`` pointing the thrust along ``F_d``.
-    """
-    e = _sub(ref["p"], m.p_E) + [remainder(a - b, TWO_PI) for a, b in zip(ref["euler"], m.euler_E)]
+def lyapunov_terms(m: _Model, ref, Theta_r, lam_p, lam_att):
+    """The paper's ``[V1, V2, V3, V]`` (eqs. 30, 37, 41, 43) through :func:`.lyapunov.paper_lyapunov`,
+    with the exact EE rate ``D_E xi`` and the law's own UAV attitude reference ``Theta_r``."""
     D = m.D_E()
-    nv = m.nv
-    DDt = [[_dot(D[i], D[j]) for j in range(6)] for i in range(6)]
-    dx_d = ref["v"] + ref["euler_rate"]
-    y = _ldlt_solve(DDt, [dx_d[k] + lam * e[k] for k in range(6)], 6)
-    xi_r = [_dot([D[k][j] for k in range(6)], y) for j in range(nv)]
-    s = _sub(xi_r, m.xi)
-    Ms = [_dot(s, [m.M[i][j] for i in range(nv)]) for j in range(nv)]
-    V = 0.5 * _dot(e, e) + 0.5 * _dot(Ms, s)
-    eul = rot_to_euler(m.R)
-    th_r = attitude_reference(F_d, eul[2])
-    eta = [th_r[0] - eul[0], th_r[1] - eul[1]]
-    return V + 0.5 * _dot(eta, eta)
+    rate = [_dot(D[i], m.xi) for i in range(6)]
+    V1, V2, V3, V = paper_lyapunov(m.R_WE, m.p_E, m.euler_E, rate[:3], rate[3:], ref["p"], ref["euler"],
+                                   ref["v"], ref["euler_rate"], rot_to_euler(m.R), Theta_r, lam_p, lam_att)
+    return [V1, V2, V3, V]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -563,7 +525,10 @@ def coordinated_step(K: ChainConstants, values):
 
     Q = known_forces(m, sp)
     u = torques(m, h, Q, f, a_rot)
-    V = lyapunov(m, ref, F_d, sp["paper.lam"])
+    # V2 with this law's UAV attitude reference: the thrust along F_d, at the UAV's yaw.
+    psi = atan2(R[3], R[0])
+    V1, V2, V3, V = lyapunov_terms(m, ref, attitude_reference(F_d, psi) + [psi],
+                                   sp["paper.lam_p"], sp["paper.lam_att"])
 
     # States advanced over the step.
     dt = sp["dt"]
@@ -579,7 +544,7 @@ def coordinated_step(K: ChainConstants, values):
     now = o_y + o_dy + o_ddy + o1_y + o1_dy + o1_ddy + t_y + t_dy + t_ddy + d_corr + I + ready
     nxt = (o_next[0] + o_next[1] + o_next[2] + o1_next[0] + o1_next[1] + o1_next[2]
            + t_next[0] + t_next[1] + t_next[2] + corr_next + I_next + ready)
-    return u + [V, _norm(e_E), _norm(e_R)] + now + nxt
+    return u + [V, _norm(e_E), _norm(e_R), V1, V2, V3] + now + nxt
 
 
 def _rotational_accelerations(J_w, b_a, alpha_B, n):
@@ -648,7 +613,8 @@ def decoupled_step(K: ChainConstants, values):
     tau_q = [_dot(m.M[6 + i][6:], pd) + G[6 + i] for i in range(n)]
     u = [f] + tau_B + tau_q
     e_E = _sub(ref["p"], m.p_E)
-    V = lyapunov(m, ref, F, sp["paper.lam"])
+    # V2 towards its attitude command Rc.
+    V1, V2, V3, V = lyapunov_terms(m, ref, rot_to_euler(Rc), sp["paper.lam_p"], sp["paper.lam_att"])
     err_att = _norm(so3_log(_mmt(R_d, m.R_WE)))
 
     dt = sp["dt"]
@@ -657,7 +623,7 @@ def decoupled_step(K: ChainConstants, values):
     p_next = command_filter_advance(co["pose.Phi"], pose, y, dy, ddy)
     now = y + dy + ddy + I + [1.0]
     nxt = p_next[0] + p_next[1] + p_next[2] + I_next + [1.0]
-    return u + [V, _norm(e_E), err_att] + now + nxt
+    return u + [V, _norm(e_E), err_att, V1, V2, V3] + now + nxt
 
 
 def _transpose(A):

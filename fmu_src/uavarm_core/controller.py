@@ -24,6 +24,7 @@ The coordinated law (MODEL.md section 6, docs/controller.md):
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -153,6 +154,9 @@ class ControlOutput:
     V: float             # the paper's Lyapunov function (eq. 43)
     err_pos: float       # [m]
     err_att: float       # [rad]
+    V1: float = 0.0      # 1/2 |e_p|^2 (eq. 30)
+    V2: float = 0.0      # 1/2 |Theta - Theta_r|^2 with the mode's own Theta_r (eq. 37)
+    V3: float = 0.0      # 1/2 |r_E|^2 (eq. 41)
 
 
 
@@ -176,6 +180,14 @@ def law_kernel(chain, mode: str):
     return lambda values: step(K, values)
 
 
+def _lambda_gains(paper) -> tuple[float, float]:
+    """``(lam_p, lam_att)``, the position and attitude blocks of the paper's Lambda (eq. 34).
+
+    One ``paper.lam`` serves both while the paper gains have no separate blocks.
+    """
+    return getattr(paper, "lam_p", paper.lam), getattr(paper, "lam_att", paper.lam)
+
+
 class Controller:
     """Stateful controller; the law is chosen by ``params.mode``.
 
@@ -197,6 +209,7 @@ class Controller:
         self.mode = MODES[params.mode]
         self._fields = _input_fields(self.n)
         self._n_in = self._fields[-1][1] + self._fields[-1][2]
+        self._pack = struct.Struct(f"{self._n_in}d").pack
         self._n_u = 4 + self.n
         self._dt = DEFAULT_STEP
         self._coeffs: dict[float, list] = {}
@@ -213,7 +226,8 @@ class Controller:
                       "drag.rot.x": p.drag.rot.x, "drag.rot.y": p.drag.rot.y,
                       "drag.rot.z": p.drag.rot.z, "arm.friction": p.arm.friction,
                       "body.I.xx": p.body.I.xx, "body.I.yy": p.body.I.yy,
-                      "body.I.zz": p.body.I.zz, "paper.lam": p.paper.lam}
+                      "body.I.zz": p.body.I.zz}
+            shared["paper.lam_p"], shared["paper.lam_att"] = _lambda_gains(p.paper)
             self._fixed = ([float(getattr(gains_obj, k)) for k in gain_names]
                            + [float(shared[k]) for k in law.SHARED_PARAMS[:-1]])
             self._law = kernel if kernel is not None else law_kernel(self.chain, self.mode)
@@ -299,29 +313,31 @@ class Controller:
         """
         y = self.output_values(self.flat_inputs(meas, ref), meas, ref)
         k = self._n_u
-        return ControlOutput(np.array(y[:k]), y[k], y[k + 1], y[k + 2])
+        return ControlOutput(np.array(y[:k]), *y[k:])
 
     def output_values(self, x: list, meas: Measurement | None = None, ref: Reference | None = None) -> list:
-        """:meth:`output` on the flat inputs ``x``: ``[u (4 + n), V, err_pos, err_att]``.
+        """:meth:`output` on the flat inputs ``x``: ``u (4 + n)``, then ``control_law.DIAGNOSTICS``
+        (``V, err_pos, err_att, V1, V2, V3``).
 
         The first call after a reset (or a state restore) also settles the filters that have
         not started yet on the current command, as the law's first-call reset does.
         """
-        last = self._last
-        if last is not None and last[0] == x:
-            return last[1]
         if len(x) != self._n_in:
             raise ControllerError(f"{len(x)} controller inputs, expected {self._n_in}")
+        key = self._pack(*x)  # the bits: 0.0 and -0.0 are different inputs
+        last = self._last
+        if last is not None and last[0] == key:
+            return last[1]
         self._check(x)
         if not any(x[3:7]):
-            y = [self.m_tot * self.params.g] + [0.0] * (self._n_u - 1) + [0.0, 0.0, 0.0]
-            self._last = (list(x), y, None, None)
+            y = [self.m_tot * self.params.g] + [0.0] * (self._n_u - 1 + len(law.DIAGNOSTICS))
+            self._last = (key, y, None, None)
             return y
         if self.mode == "paper":
             if meas is None:
                 meas, ref = self._unflat(x)
             out, _ = self._paper(meas, ref)
-            y = [float(v) for v in out.u] + [float(out.V), float(out.err_pos), float(out.err_att)]
+            y = [float(v) for v in out.u] + [float(getattr(out, k)) for k in law.DIAGNOSTICS]
             nxt = None
         else:
             res = self._law(x + self._state() + self._fixed + [self._dt] + self._coeff(self._dt))
@@ -332,7 +348,7 @@ class Controller:
             nxt = res[k + S:]
         if not math.isfinite(sum(y[:self._n_u])):
             raise ControllerError(f"control law produced a non-finite input {y[:self._n_u]}")
-        self._last = (list(x), y, nxt, self._dt)
+        self._last = (key, y, nxt, self._dt)
         return y
 
     def advance(self, meas: Measurement, ref: Reference, dt: float) -> None:
@@ -341,7 +357,7 @@ class Controller:
 
     def advance_values(self, x: list, dt: float, meas=None, ref=None) -> None:
         """:meth:`advance` on the flat inputs ``x``."""
-        if self._last is None or self._last[0] != x:
+        if self._last is None or len(x) != self._n_in or self._last[0] != self._pack(*x):
             self.output_values(x, meas, ref)
         _, _, nxt, dt_done = self._last
         self._last = None

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from numpy_law import NumpyController
+from uavarm_core import codegen
 from uavarm_core import control_law as law
 from uavarm_core import closed_loop
 from uavarm_core.closed_loop import LoopConfig, run_loop
@@ -174,7 +175,7 @@ def test_layouts_name_every_input():
         n_in = 35 + law.layout_size(state) + len(gains) + len(law.SHARED_PARAMS) + law.layout_size(coeffs)
         assert law.input_size(2, mode) == n_in
         with pytest.raises(ValueError, match="inputs, the layout has"):
-            law.STEPS[mode](law.ChainConstants(ctrl.chain), [0.0] * (n_in - 1))
+            law.STEPS[mode](law.ChainConstants(ctrl.chain), ctrl.params.g, [0.0] * (n_in - 1))
 
 
 def test_closed_loop_on_the_scalar_law_follows_the_numpy_law(monkeypatch):
@@ -188,3 +189,58 @@ def test_closed_loop_on_the_scalar_law_follows_the_numpy_law(monkeypatch):
         d = np.abs(new[f"ee.p.{k}"] - old[f"ee.p.{k}"]).max()
         assert d <= 1e-9, (k, d)
     np.testing.assert_allclose(new["u"], old["u"], rtol=0, atol=1e-8)
+
+
+def _kernel_cases(ctrl: Controller, rng, count: int):
+    """Full kernel inputs: random measurements and references, random states (each filter
+    started or not), the controller's gains and a few steps."""
+    S = len(ctrl._state())
+    for k in range(count):
+        meas, ref = _random_case(rng, scale=(0.05, 0.3, 1.0)[k % 3])
+        state = rng.normal(0.0, 0.3, S).tolist()
+        for j, (name, size) in enumerate(law._LAYOUTS[ctrl.mode][0]):
+            if name.endswith(".ready"):
+                at = law.layout_size(law._LAYOUTS[ctrl.mode][0][:j])
+                state[at] = float(rng.integers(0, 2))
+        ctrl._set_law_state(state)
+        yield ctrl.kernel_inputs(ctrl.flat_inputs(meas, ref), (1e-3, 2e-3, 4e-4)[k % 3])
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_generated_kernels_are_the_float_law_bit_for_bit(mode):
+    """The traced Python and the compiled C give exactly the floats of the law run on floats."""
+    ctrl = Controller(_params(MODES[mode]), backend="reference")
+    K, g = law.ChainConstants(ctrl.chain), ctrl.params.g
+    ref_fn, _ = law.law_kernel(K, g, mode, "reference")
+    py_fn, py = law.law_kernel(K, g, mode, "python")
+    assert py == "python"
+    c_fn = None
+    if codegen.find_compiler() is not None:
+        c_fn, c = law.law_kernel(K, g, mode, "c")
+        assert c == "c"
+    rng = np.random.default_rng(21)
+    for values in _kernel_cases(ctrl, rng, 60):
+        want = ref_fn(values)
+        assert py_fn(values) == want
+        if c_fn is not None:
+            assert c_fn(values) == want
+
+
+def test_one_kernel_serves_other_gains_and_model_parameters():
+    """Gains and the model's numbers are run-time inputs: a changed mass, payload, drag or gain
+    binds the same traced kernel (no new trace) and still equals the float law."""
+    base = Controller(_params(0))
+    libs = len(law._LIBRARIES)
+    p = _params(0)
+    p.body.m, p.payload.m, p.drag.lin.x, p.arm.l2 = 1.7, 0.1, 0.4, 0.3
+    p.coord.pos_kp, p.coord.tilt_filter, p.coord.offset_tau = 30.0, 25.0, 0.5
+    ctrl = Controller(p)
+    assert len(law._LIBRARIES) == libs and ctrl.backend == base.backend
+    oracle = Controller(p, backend="reference")
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        meas, ref = _random_case(rng, 0.3)
+        assert _flat(ctrl.output(meas, ref)).tolist() == _flat(oracle.output(meas, ref)).tolist()
+        ctrl.advance(meas, ref, 1e-3)
+        oracle.advance(meas, ref, 1e-3)
+    assert ctrl.get_state() == oracle.get_state()

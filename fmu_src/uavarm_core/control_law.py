@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 
+from . import codegen
 from .fastdyn import (
     ChainConstants,
     bias_force_rec,
@@ -55,8 +56,9 @@ REF_FIELDS = ("p", "euler", "v", "euler_rate", "a", "euler_acc")
 COORD_GAINS = ("pos_kp", "pos_kd", "pos_ki", "pos_i_max", "pos_err_max", "vel_err_max",
                "tilt_max", "lift_min", "offset_corr_max", "tilt_kp", "tilt_kd", "att_kp", "att_kd")
 DECOUPLED_GAINS = ("kx", "kv", "ki", "i_max", "kR", "kW", "joint_kp", "joint_kd")
-# Model scalars the law uses besides the chain recursions, and the paper's Lambda for V.
-SHARED_PARAMS = ("g", "m_tot", "drag.lin.x", "drag.lin.y", "drag.lin.z", "drag.rot.x",
+# Model scalars the law uses besides the chain's constants (which hold g and the total mass),
+# the paper's Lambda for V, and the step.
+SHARED_PARAMS = ("drag.lin.x", "drag.lin.y", "drag.lin.z", "drag.rot.x",
                  "drag.rot.y", "drag.rot.z", "arm.friction", "body.I.xx", "body.I.yy",
                  "body.I.zz", "paper.lam_p", "paper.lam_att", "dt")
 # (name, size) of the states; a "ready" flag is 1.0 once its filter has been reset.
@@ -437,12 +439,25 @@ def input_size(n: int, mode: str) -> int:
     return 13 + 2 * n + 18 + layout_size(st) + len(gains) + len(SHARED_PARAMS) + layout_size(co)
 
 
-def coordinated_step(K: ChainConstants, values):
-    """One step of the coordinated law (docs/controller.md); ``values`` and the result as in
-    the module docstring."""
+def coordinated_step(K: ChainConstants, g, values):
+    """One step of the coordinated law (docs/controller.md).
+
+    Parameters
+    ----------
+    K : ChainConstants
+        The controller's model of the chain (numbers or traced constants).
+    g : float, [m/s2]
+    values : list
+        The flat inputs (module docstring).
+
+    Returns
+    -------
+    list
+        The flat outputs (module docstring).
+    """
     n = K.n
     meas, ref, st, gp, sp, co = _unpack(values, n, COORD_STATE, COORD_GAINS, COORD_COEFFS)
-    g, m_tot = sp["g"], sp["m_tot"]
+    m_tot = K.total_mass
     m = _Model(K, g, meas)
     R, xi = m.R, m.xi
     h = m.bias()
@@ -561,12 +576,12 @@ def _rotational_accelerations(J_w, b_a, alpha_B, n):
     return [alpha_B[0], alpha_B[1], dwz, ddq0, ddq1]
 
 
-def decoupled_step(K: ChainConstants, values):
-    """One step of the decoupled baseline (docs/controller.md); layouts as in the module
-    docstring."""
+def decoupled_step(K: ChainConstants, g, values):
+    """One step of the decoupled baseline (docs/controller.md); arguments and result as
+    :func:`coordinated_step`."""
     n = K.n
     meas, ref, st, gp, sp, co = _unpack(values, n, DECOUPLED_STATE, DECOUPLED_GAINS, DECOUPLED_COEFFS)
-    g, m_tot = sp["g"], sp["m_tot"]
+    m_tot = K.total_mass
     m = _Model(K, g, meas)
     R = m.R
     R_d = euler_to_rot(ref["euler"])
@@ -633,3 +648,61 @@ def _transpose(A):
 _LAYOUTS = {"coordinated": (COORD_STATE, COORD_GAINS, COORD_COEFFS),
             "decoupled": (DECOUPLED_STATE, DECOUPLED_GAINS, DECOUPLED_COEFFS)}
 STEPS = {"coordinated": coordinated_step, "decoupled": decoupled_step}
+
+
+# ---------------------------------------------------------------------------------------------
+# The generated kernels.
+# ---------------------------------------------------------------------------------------------
+
+def kernel_name(mode: str) -> str:
+    return f"{mode}_step"
+
+
+def law_sources(K: ChainConstants, g: float, modes=tuple(STEPS)) -> list:
+    """Trace the control step of each of ``modes`` for the structure of ``K``.
+
+    Each kernel ``<mode>_step(x)`` takes the flat inputs and the constant vector ``chain``
+    (:meth:`ChainConstants.vector` of the controller's model, with ``g``) and returns the flat
+    outputs: bit for bit the float law run on the same numbers.
+
+    Returns
+    -------
+    list of uavarm_core.codegen.KernelSource
+    """
+    out = []
+    for mode in modes:
+        tr = codegen.Tracer()
+        Ks, gs = K.traced(tr, g)
+        x = tr.inputs("x", input_size(K.n, mode))
+        out.append(tr.kernel(kernel_name(mode), [("x", x)], STEPS[mode](Ks, gs, x), [("chain", None)]))
+    return out
+
+
+# Kernel libraries by (chain structure, backend): traced and compiled once per process.
+_LIBRARIES: dict = {}
+
+
+def law_library(K: ChainConstants, g: float, backend: str | None = None):
+    """The :class:`~uavarm_core.codegen.KernelLibrary` of both laws for the structure of ``K``
+    (traced on first use, then cached in the process)."""
+    want = backend or codegen.backend_choice()
+    key = (K.structure(g), want)
+    lib = _LIBRARIES.get(key)
+    if lib is None:
+        lib = codegen.KernelLibrary(law_sources(K, g), tag=f"control-n{K.n}", backend=want)
+        _LIBRARIES[key] = lib
+    return lib
+
+
+def law_kernel(K: ChainConstants, g: float, mode: str, backend: str | None = None):
+    """The control step of ``mode``: ``(f, backend)`` with ``f(values) -> outputs`` on floats.
+
+    ``backend``: ``"reference"`` runs the law itself on floats (the readable reference, slow);
+    ``"c"`` or ``"python"`` the generated kernel; None or ``"auto"`` C when it can be had
+    (:func:`uavarm_core.codegen.backend_choice`). The backend returned is the one that runs.
+    """
+    if backend == "reference":
+        step = STEPS[mode]
+        return (lambda values: step(K, g, values)), "reference"
+    lib = law_library(K, g, None if backend in (None, "auto") else backend)
+    return lib.bind(kernel_name(mode), chain=K.vector(g)), lib.backend

@@ -172,14 +172,6 @@ def _input_fields(n: int) -> tuple[tuple[str, int, int], ...]:
     return tuple(out)
 
 
-def law_kernel(chain, mode: str):
-    """The control step of ``mode`` for ``chain``: a function of the flat inputs (the layouts
-    of :mod:`.control_law`) returning the flat outputs."""
-    step = law.STEPS[mode]
-    K = law.ChainConstants(chain)
-    return lambda values: step(K, values)
-
-
 def _lambda_gains(paper) -> tuple[float, float]:
     """``(lam_p, lam_att)``, the position and attitude blocks of the paper's Lambda (eq. 34).
 
@@ -194,12 +186,13 @@ class Controller:
     Parameters
     ----------
     params : ControllerParams
-    kernel : callable, optional
-        The control step (flat inputs to flat outputs, :mod:`.control_law`); by default the
-        law of ``params.mode`` for the controller's chain. Not used by the paper mode.
+    backend : {None, "auto", "c", "python", "reference"}
+        How the control step runs (:func:`.control_law.law_kernel`): by default the generated
+        C kernel, the generated Python without a compiler; ``"reference"`` runs the scalar law
+        itself on floats. Not used by the paper mode.
     """
 
-    def __init__(self, params: ControllerParams, kernel=None):
+    def __init__(self, params: ControllerParams, backend: str | None = None):
         validate_controller_params(params)
         self.params = params
         self.chain = arm_chain(params)
@@ -216,12 +209,13 @@ class Controller:
         # (inputs, outputs, state after the step, the step it was computed for)
         self._last = None
         p = params
+        self.backend = None  # how the law runs (None for the paper law, on numpy)
         self._state_c = [0.0] * law.layout_size(law.COORD_STATE)
         self._state_d = [0.0] * law.layout_size(law.DECOUPLED_STATE)
         if self.mode in law.STEPS:
             gains_obj, gain_names = ((p.coord, law.COORD_GAINS) if self.mode == "coordinated"
                                      else (p.decoupled, law.DECOUPLED_GAINS))
-            shared = {"g": p.g, "m_tot": self.m_tot, "drag.lin.x": p.drag.lin.x,
+            shared = {"drag.lin.x": p.drag.lin.x,
                       "drag.lin.y": p.drag.lin.y, "drag.lin.z": p.drag.lin.z,
                       "drag.rot.x": p.drag.rot.x, "drag.rot.y": p.drag.rot.y,
                       "drag.rot.z": p.drag.rot.z, "arm.friction": p.arm.friction,
@@ -230,7 +224,8 @@ class Controller:
             shared["paper.lam_p"], shared["paper.lam_att"] = _lambda_gains(p.paper)
             self._fixed = ([float(getattr(gains_obj, k)) for k in gain_names]
                            + [float(shared[k]) for k in law.SHARED_PARAMS[:-1]])
-            self._law = kernel if kernel is not None else law_kernel(self.chain, self.mode)
+            self._law, self.backend = law.law_kernel(law.ChainConstants(self.chain), float(p.g),
+                                                     self.mode, backend)
             self._n_state = len(self._state_c if self.mode == "coordinated" else self._state_d)
 
     # ------------------------------------------------------------------ state
@@ -340,7 +335,7 @@ class Controller:
             y = [float(v) for v in out.u] + [float(getattr(out, k)) for k in law.DIAGNOSTICS]
             nxt = None
         else:
-            res = self._law(x + self._state() + self._fixed + [self._dt] + self._coeff(self._dt))
+            res = self._law(self.kernel_inputs(x, self._dt))
             k, S = self._n_u + len(law.DIAGNOSTICS), self._n_state
             y = res[:k]
             # Latch the first-call reset of the filters (a no-op for the ones already running).
@@ -365,11 +360,16 @@ class Controller:
             return
         dt = float(dt)
         if dt != dt_done:
-            res = self._law(x + self._state() + self._fixed + [dt] + self._coeff(dt))
+            res = self._law(self.kernel_inputs(x, dt))
             k, S = self._n_u + len(law.DIAGNOSTICS), self._n_state
             nxt = res[k + S:]
         self._set_law_state(nxt)
         self._dt = dt
+
+    def kernel_inputs(self, x: list, dt: float) -> list:
+        """The law's flat inputs (:mod:`.control_law`) for the controller inputs ``x``, the
+        current state, the gains and the step ``dt`` [s]."""
+        return x + self._state() + self._fixed + [dt] + self._coeff(dt)
 
     def _coeff(self, dt: float) -> list:
         c = self._coeffs.get(dt)

@@ -12,6 +12,7 @@ singularity) never make a getter fail or return NaN: the outputs keep their last
 returns False (fmi2Discard) naming the input, with the state unchanged.
 """
 import copy
+import math
 
 import uavarm_boot
 
@@ -34,11 +35,14 @@ class UAVARMController(boot.CoreSlave):
         self._ctrl = None          # Controller once initialized
         self._ctrl_params = None   # the parameter values it was built with
         self._provisional = None   # (values, Controller or None) for initialization mode
-        self._y = None             # outputs for the current inputs and state
-        self._last_valid = None    # the last outputs the law produced
+        self._y = None             # output values (spec order) for the current inputs and state
+        self._last_valid = None    # the last outputs the law produced (spec order)
         self._t = 0.0              # current communication point
-        # The controller's flat inputs are its input variables in registration order.
-        self._out_names = tuple(fmi.U_NAMES) + tuple(_DIAGNOSTIC_NAMES[k] for k in core.control_law.DIAGNOSTICS)
+        self._x = None             # the law's flat inputs: the input variables in spec order
+        out_names = self._spec.names("output")
+        law_names = tuple(fmi.U_NAMES) + tuple(_DIAGNOSTIC_NAMES[k] for k in core.control_law.DIAGNOSTICS)
+        self._out_at = {name: k for k, name in enumerate(out_names)}
+        self._from_law = tuple(law_names.index(name) for name in out_names)  # spec order <- law order
 
     def _build_controller(self):
         values = self.param_values()
@@ -56,13 +60,17 @@ class UAVARMController(boot.CoreSlave):
         return self._provisional[0]
 
     def _flat_inputs(self):
-        inputs = self._inputs
-        return [inputs[name] for name in self._input_names]
+        # Built once per input change: the outputs and the step use the same list.
+        if self._x is None:
+            inputs = self._inputs
+            self._x = [inputs[name] for name in self._input_names]
+        return self._x
 
     # -- hooks -------------------------------------------------------------------------------
 
     def _invalidate(self):
         self._y = None
+        self._x = None
         if not self._initialized:
             self._provisional = None
 
@@ -73,33 +81,41 @@ class UAVARMController(boot.CoreSlave):
         self._y = None
         # Compute the outputs now: a mode that cannot run or a singular reference is then
         # reported at initialization already.
-        self._outputs()
+        self._output_values()
 
-    def _outputs(self):
-        if self._y is not None:
-            return self._y
+    def _held(self, ctrl):
+        if self._last_valid is not None:
+            return self._last_valid
+        fallback = fmi.controller_fallback_outputs(ctrl)
+        return [fallback[name] for name in self._out_at]
+
+    def _compute_outputs(self):
+        """The output values (spec order) for the current inputs and state."""
         ctrl = self._controller_now()
-        held = self._last_valid or fmi.controller_fallback_outputs(ctrl)
         if ctrl is None:
-            self._y = held
-            return held
+            return self._held(ctrl)
         when = f"t = {boot.fmt_time(self._t)} s"
-        bad = self.non_finite_input()
-        if bad is not None:
-            self._warning(f"input {bad} = {self._inputs[bad]!r} at {when}: outputs held at their last valid values")
-            self._y = held
-            return held
+        x = self._flat_inputs()
+        if not math.isfinite(sum(x)):
+            bad = self.non_finite_input()
+            if bad is not None:
+                self._warning(f"input {bad} = {self._inputs[bad]!r} at {when}: outputs held at their last valid values")
+                return self._held(ctrl)
         try:
-            y = ctrl.output_values(self._flat_inputs())
+            y = ctrl.output_values(x)
         except Exception as exc:  # ControllerError, or a law that is not available
             self._warning(f"controller at {when}: {type(exc).__name__}: {exc}; outputs held at their last valid values")
-            self._y = held
-            return held
-        self._y = self._last_valid = dict(zip(self._out_names, y))
+            return self._held(ctrl)
+        self._last_valid = [y[k] for k in self._from_law]
+        return self._last_valid
+
+    def _output_values(self):
+        if self._y is None:
+            self._y = self._compute_outputs()
         return self._y
 
     def _output(self, name):
-        return self._outputs()[name]
+        return self._output_values()[self._out_at[name]]
 
     def _step(self, t, h):
         try:
@@ -121,9 +137,10 @@ class UAVARMController(boot.CoreSlave):
 
     def _restore(self, state):
         self._t = float(state["t"])
-        self._last_valid = state["last_valid"]
+        self._last_valid = None if state["last_valid"] is None else [float(v) for v in state["last_valid"]]
         self._provisional = None
         self._y = None
+        self._x = None
         if state["controller"] is None:
             self._ctrl, self._ctrl_params = None, None
             return

@@ -192,6 +192,21 @@ class NumpyController:
         self._D_lin = np.diag([params.drag.lin.x, params.drag.lin.y, params.drag.lin.z])
         self._last = None
 
+    # -- the flat interface the core loop drives (signals.CONTROLLER_INPUT_SIGNALS order)
+    def _unflat(self, x):
+        a = np.asarray(x, dtype=float)
+        n = self.n
+        meas = Measurement(a[0:3], a[3:7], a[7:10], a[10:13], a[13:13 + n], a[13 + n:13 + 2 * n])
+        r = a[13 + 2 * n:]
+        return meas, Reference(r[0:3], r[3:6], r[6:9], r[9:12], r[12:15], r[15:18])
+
+    def output_values(self, x):
+        out = self.output(*self._unflat(x))
+        return list(out.u) + [out.V, out.err_pos, out.err_att, out.V1, out.V2, out.V3]
+
+    def advance_values(self, x, dt):
+        self.advance(*self._unflat(x), dt)
+
     # ------------------------------------------------------------------ state
     def get_state(self) -> dict:
         return {

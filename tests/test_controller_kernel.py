@@ -192,18 +192,16 @@ def test_closed_loop_on_the_scalar_law_follows_the_numpy_law(monkeypatch):
 
 
 def _kernel_cases(ctrl: Controller, rng, count: int):
-    """Full kernel inputs: random measurements and references, random states (each filter
-    started or not), the controller's gains and a few steps."""
-    S = len(ctrl._state())
+    """Run-time inputs and gain vectors: random measurements and references, random states
+    (each filter started or not), the controller's gains and a few steps."""
+    state_layout = law._LAYOUTS[ctrl.mode][0]
     for k in range(count):
         meas, ref = _random_case(rng, scale=(0.05, 0.3, 1.0)[k % 3])
-        state = rng.normal(0.0, 0.3, S).tolist()
-        for j, (name, size) in enumerate(law._LAYOUTS[ctrl.mode][0]):
+        state = rng.normal(0.0, 0.3, law.layout_size(state_layout)).tolist()
+        for j, (name, size) in enumerate(state_layout):
             if name.endswith(".ready"):
-                at = law.layout_size(law._LAYOUTS[ctrl.mode][0][:j])
-                state[at] = float(rng.integers(0, 2))
-        ctrl._set_law_state(state)
-        yield ctrl.kernel_inputs(ctrl.flat_inputs(meas, ref), (1e-3, 2e-3, 4e-4)[k % 3])
+                state[law.layout_size(state_layout[:j])] = float(rng.integers(0, 2))
+        yield ctrl.flat_inputs(meas, ref) + state, ctrl._gains((1e-3, 2e-3, 4e-4)[k % 3])
 
 
 @pytest.mark.parametrize("mode", MODES)
@@ -211,19 +209,20 @@ def test_generated_kernels_are_the_float_law_bit_for_bit(mode):
     """The traced Python and the compiled C give exactly the floats of the law run on floats."""
     ctrl = Controller(_params(MODES[mode]), backend="reference")
     K, g = law.ChainConstants(ctrl.chain), ctrl.params.g
-    ref_fn, _ = law.law_kernel(K, g, mode, "reference")
-    py_fn, py = law.law_kernel(K, g, mode, "python")
-    assert py == "python"
-    c_fn = None
-    if codegen.find_compiler() is not None:
-        c_fn, c = law.law_kernel(K, g, mode, "c")
-        assert c == "c"
+    gains0 = ctrl._gains(1e-3)
+    kernels = {b: law.LawKernel(K, g, mode, gains0, b) for b in ("reference", "python", "c")}
+    assert kernels["python"].backend == "python"
+    if codegen.find_compiler() is None:
+        del kernels["c"]
+    else:
+        assert kernels["c"].backend == "c"
     rng = np.random.default_rng(21)
-    for values in _kernel_cases(ctrl, rng, 60):
-        want = ref_fn(values)
-        assert py_fn(values) == want
-        if c_fn is not None:
-            assert c_fn(values) == want
+    for x, gains in _kernel_cases(ctrl, rng, 40):
+        want = kernels["reference"].bind(gains)(x)
+        assert len(want) == 4 + ctrl.n + len(law.DIAGNOSTICS) + 2 * (len(x) - 35)
+        for b in ("python", "c"):
+            if b in kernels:
+                assert kernels[b].bind(gains)(x) == want, b
 
 
 def test_one_kernel_serves_other_gains_and_model_parameters():

@@ -12,12 +12,23 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import control_law as law
 from .controller import Controller, ControllerParams, Measurement, Reference
 from .params import PlantParams
 from .paramtools import set_param
 from .plant import PlantModel
-from .reference import ReferenceGenerator, ReferenceParams, get_scenario
+from .reference import REF_OUTPUTS, RefSample, ReferenceGenerator, ReferenceParams, get_scenario
 from .rotation import euler_to_rot, so3_log
+from .signals import REF_NAMES, STATE_NAMES
+
+# Where the controller's reference inputs and the plant's disturbances sit in the reference
+# generator's sample vector.
+_REF_AT = tuple(REF_OUTPUTS.index(name) for name in REF_NAMES)
+_WIND_AT = tuple(REF_OUTPUTS.index(f"wind.{k}") for k in ("x", "y", "z"))
+_FEXT_AT = tuple(REF_OUTPUTS.index(f"F_ext.{k}") for k in ("x", "y", "z"))
+# The controller's flat outputs: u, then these diagnostics (control_law.DIAGNOSTICS).
+_DIAGNOSTICS = {"V": "lyapunov.V", "err_pos": "err.pos", "err_att": "err.att",
+                "V1": "lyapunov.V1", "V2": "lyapunov.V2", "V3": "lyapunov.V3"}
 
 
 def place_plant(plant: PlantParams, p_E: np.ndarray, euler_E: np.ndarray) -> PlantParams:
@@ -103,14 +114,16 @@ def run_loop(cfg: LoopConfig, progress=None) -> dict[str, np.ndarray]:
     nsteps = int(round(t_end / h))
     rows = []
     error = None
+    nu = 4 + ctrl.n
+    # The controller runs on flat float lists (its fast path): the plant's state outputs and
+    # the reference, name to name, as the FMU master connects them.
     for k in range(nsteps + 1):
         t = k * h
         y = plant.outputs()
-        r = ref.sample(t)
-        meas = measurement_from_outputs(y)
-        rr = reference_from_sample(r)
+        r = ref.sample_vector(t).tolist()
+        x = [y[name] for name in STATE_NAMES] + [r[i] for i in _REF_AT]
         try:
-            out = ctrl.output(meas, rr)
+            out = ctrl.output_values(x)
         except ValueError as exc:
             error = f"controller at t = {t:.6g} s: {exc}"
             break
@@ -118,28 +131,28 @@ def run_loop(cfg: LoopConfig, progress=None) -> dict[str, np.ndarray]:
         if k == nsteps:
             break
         try:
-            plant.step(h, list(out.u), list(r.wind), list(r.f_ext))
+            plant.step(h, out[:nu], [r[i] for i in _WIND_AT], [r[i] for i in _FEXT_AT])
         except RuntimeError as exc:
             error = f"plant at t = {t:.6g} s: {exc}"
             break
-        ctrl.advance(meas, rr, h)
+        ctrl.advance_values(x, h)
         if progress is not None:
             progress(k + 1, nsteps)
-    return _collect(rows, error)
+    return _collect(rows, error, nu)
 
 
-def _collect(rows, error) -> dict:
+def _collect(rows, error, nu: int) -> dict:
     res = {"time": np.array([r[0] for r in rows])}
     if rows:
         for name in rows[0][1]:
             res[name] = np.array([r[1][name] for r in rows])
-        for fld in ("p", "euler", "v", "euler_rate", "a", "euler_acc", "wind", "f_ext"):
-            arr = np.array([getattr(r[2], fld) for r in rows])
-            res[f"ref.{fld}"] = arr
-        res["u"] = np.array([r[3].u for r in rows])
-        res["lyapunov.V"] = np.array([r[3].V for r in rows])
-        res["err.pos"] = np.array([r[3].err_pos for r in rows])
-        res["err.att"] = np.array([r[3].err_att for r in rows])
+        ref = RefSample.from_vector(np.array([r[2] for r in rows]).T)
+        for fld in RefSample._fields:
+            res[f"ref.{fld}"] = np.ascontiguousarray(getattr(ref, fld).T)
+        out = np.array([r[3] for r in rows])
+        res["u"] = out[:, :nu]
+        for k, name in enumerate(law.DIAGNOSTICS):
+            res[_DIAGNOSTICS[name]] = out[:, nu + k]
     res["error"] = error
     return res
 

@@ -658,51 +658,92 @@ def kernel_name(mode: str) -> str:
     return f"{mode}_step"
 
 
-def law_sources(K: ChainConstants, g: float, modes=tuple(STEPS)) -> list:
-    """Trace the control step of each of ``modes`` for the structure of ``K``.
+def state_input_size(n: int, mode: str) -> int:
+    """Length of the run-time part of the inputs: measurement, reference and state."""
+    return 13 + 2 * n + 18 + layout_size(_LAYOUTS[mode][0])
 
-    Each kernel ``<mode>_step(x)`` takes the flat inputs and the constant vector ``chain``
-    (:meth:`ChainConstants.vector` of the controller's model, with ``g``) and returns the flat
-    outputs: bit for bit the float law run on the same numbers.
 
-    Returns
-    -------
-    list of uavarm_core.codegen.KernelSource
+def law_source(K: ChainConstants, g: float, mode: str, gains) -> "codegen.KernelSource":
+    """Trace the control step of ``mode`` for the structure of ``K`` and of ``gains``.
+
+    The kernel ``<mode>_step(x)`` takes the run-time inputs ``x`` (measurement, reference,
+    state: :func:`state_input_size`) and two constant vectors bound once: ``chain``
+    (:meth:`ChainConstants.vector` of the controller's model, with ``g``) and ``gains`` (the
+    gains, the shared model scalars and the filter coefficients for the step, in the layout
+    of the module docstring). It returns the flat outputs: bit for bit the float law run on
+    the same numbers.
     """
-    out = []
-    for mode in modes:
-        tr = codegen.Tracer()
-        Ks, gs = K.traced(tr, g)
-        x = tr.inputs("x", input_size(K.n, mode))
-        out.append(tr.kernel(kernel_name(mode), [("x", x)], STEPS[mode](Ks, gs, x), [("chain", None)]))
-    return out
+    tr = codegen.Tracer()
+    Ks, gs = K.traced(tr, g)
+    x = tr.inputs("x", state_input_size(K.n, mode))
+    k = tr.constants("gains", gains)
+    return tr.kernel(kernel_name(mode), [("x", x)], STEPS[mode](Ks, gs, x + k),
+                     [("chain", None), ("gains", None)])
 
 
-# Kernel libraries by (chain structure, backend): traced and compiled once per process.
+# Kernel libraries by (mode, chain structure, zero slots of the gains, backend): each traced
+# and compiled once per process.
 _LIBRARIES: dict = {}
 
 
-def law_library(K: ChainConstants, g: float, backend: str | None = None):
-    """The :class:`~uavarm_core.codegen.KernelLibrary` of both laws for the structure of ``K``
-    (traced on first use, then cached in the process)."""
+def _zeros(v) -> tuple:
+    return tuple(i for i, x in enumerate(v) if x == 0.0)
+
+
+def law_library(K: ChainConstants, g: float, mode: str, gains, backend: str | None = None):
+    """The :class:`~uavarm_core.codegen.KernelLibrary` of ``mode``'s step for the structure of
+    ``K`` and ``gains`` (traced on first use, then cached in the process)."""
     want = backend or codegen.backend_choice()
-    key = (K.structure(g), want)
+    key = (mode, K.structure(g), _zeros(gains), want)
     lib = _LIBRARIES.get(key)
     if lib is None:
-        lib = codegen.KernelLibrary(law_sources(K, g), tag=f"control-n{K.n}", backend=want)
+        lib = codegen.KernelLibrary([law_source(K, g, mode, gains)], tag=f"control-{mode}-n{K.n}",
+                                    backend=want)
         _LIBRARIES[key] = lib
     return lib
 
 
-def law_kernel(K: ChainConstants, g: float, mode: str, backend: str | None = None):
-    """The control step of ``mode``: ``(f, backend)`` with ``f(values) -> outputs`` on floats.
+class LawKernel:
+    """The control step of one mode for one model, to be bound to gain vectors.
 
-    ``backend``: ``"reference"`` runs the law itself on floats (the readable reference, slow);
-    ``"c"`` or ``"python"`` the generated kernel; None or ``"auto"`` C when it can be had
-    (:func:`uavarm_core.codegen.backend_choice`). The backend returned is the one that runs.
+    Parameters
+    ----------
+    K : ChainConstants
+        The controller's model.
+    g : float, [m/s2]
+    mode : {"coordinated", "decoupled"}
+    gains : list of float
+        A gain vector of the layout (its zeros fold in a traced kernel).
+    backend : {None, "auto", "c", "python", "reference"}
+        ``"reference"`` runs the law itself on floats (the readable reference, slow); ``"c"``
+        or ``"python"`` the generated kernel; None or ``"auto"`` C when it can be had
+        (:func:`uavarm_core.codegen.backend_choice`).
+
+    Attributes
+    ----------
+    backend : str
+        What runs: ``"c"``, ``"python"`` or ``"reference"``.
     """
-    if backend == "reference":
-        step = STEPS[mode]
-        return (lambda values: step(K, g, values)), "reference"
-    lib = law_library(K, g, None if backend in (None, "auto") else backend)
-    return lib.bind(kernel_name(mode), chain=K.vector(g)), lib.backend
+
+    def __init__(self, K: ChainConstants, g: float, mode: str, gains, backend: str | None = None):
+        self.K, self.g, self.mode = K, float(g), mode
+        self._want = None if backend in (None, "auto") else backend
+        self._chain = K.vector(self.g)
+        if backend == "reference":
+            self.lib, self.backend = None, "reference"
+        else:
+            self.lib = law_library(K, self.g, mode, gains, self._want)
+            self.backend = self.lib.backend
+
+    def bind(self, gains):
+        """``f(x) -> outputs`` with ``gains`` bound; ``x`` the run-time inputs."""
+        gains = [float(v) for v in gains]
+        if self.lib is None:
+            step, K, g = STEPS[self.mode], self.K, self.g
+            return lambda x: step(K, g, x + gains)
+        try:
+            return self.lib.bind(kernel_name(self.mode), chain=self._chain, gains=gains)
+        except codegen.StructureError:
+            # A zero the kernel folded is nonzero here: a kernel for this structure.
+            self.lib = law_library(self.K, self.g, self.mode, gains, self._want)
+            return self.lib.bind(kernel_name(self.mode), chain=self._chain, gains=gains)

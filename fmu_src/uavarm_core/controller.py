@@ -224,8 +224,10 @@ class Controller:
             shared["paper.lam_p"], shared["paper.lam_att"] = _lambda_gains(p.paper)
             self._fixed = ([float(getattr(gains_obj, k)) for k in gain_names]
                            + [float(shared[k]) for k in law.SHARED_PARAMS[:-1]])
-            self._law, self.backend = law.law_kernel(law.ChainConstants(self.chain), float(p.g),
-                                                     self.mode, backend)
+            self._kernel = law.LawKernel(law.ChainConstants(self.chain), float(p.g), self.mode,
+                                         self._gains(self._dt), backend)
+            self.backend = self._kernel.backend
+            self._bound: dict[float, object] = {}  # the step bound to each dt's gain vector
             self._n_state = len(self._state_c if self.mode == "coordinated" else self._state_d)
 
     # ------------------------------------------------------------------ state
@@ -335,7 +337,7 @@ class Controller:
             y = [float(v) for v in out.u] + [float(getattr(out, k)) for k in law.DIAGNOSTICS]
             nxt = None
         else:
-            res = self._law(self.kernel_inputs(x, self._dt))
+            res = self._law(self._dt)(x + self._state())
             k, S = self._n_u + len(law.DIAGNOSTICS), self._n_state
             y = res[:k]
             # Latch the first-call reset of the filters (a no-op for the ones already running).
@@ -360,7 +362,7 @@ class Controller:
             return
         dt = float(dt)
         if dt != dt_done:
-            res = self._law(self.kernel_inputs(x, dt))
+            res = self._law(dt)(x + self._state())
             k, S = self._n_u + len(law.DIAGNOSTICS), self._n_state
             nxt = res[k + S:]
         self._set_law_state(nxt)
@@ -369,7 +371,16 @@ class Controller:
     def kernel_inputs(self, x: list, dt: float) -> list:
         """The law's flat inputs (:mod:`.control_law`) for the controller inputs ``x``, the
         current state, the gains and the step ``dt`` [s]."""
-        return x + self._state() + self._fixed + [dt] + self._coeff(dt)
+        return x + self._state() + self._gains(dt)
+
+    def _gains(self, dt: float) -> list:
+        return self._fixed + [dt] + self._coeff(dt)
+
+    def _law(self, dt: float):
+        f = self._bound.get(dt)
+        if f is None:
+            f = self._bound[dt] = self._kernel.bind(self._gains(dt))
+        return f
 
     def _coeff(self, dt: float) -> list:
         c = self._coeffs.get(dt)

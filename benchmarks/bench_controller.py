@@ -1,0 +1,152 @@
+"""Speed of the controller in one run, in microseconds and in aba units.
+
+Prints (asserts nothing), each figure beside its ratio to Pinocchio's ``aba`` on the default
+arm timed in the same process:
+
+1. the control step on the core (``Controller.output_values`` + ``advance_values``, new
+   inputs every call) for each law and backend;
+2. the core loop per 1 ms step (plant + reference + controller, ``run_loop`` on ``circle``);
+3. through FMPy on the built controller FMU: set all inputs, ``fmi2DoStep``, get ``u``.
+
+    python benchmarks/bench_controller.py [--t-end 4] [--skip-fmu]
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+import timeit
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "fmu_src"))
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from uavarm_core.chain import arm_chain  # noqa: E402
+from uavarm_core.closed_loop import LoopConfig, run_loop  # noqa: E402
+from uavarm_core.controller import Controller, ControllerParams  # noqa: E402
+from uavarm_core.params import ModelParams  # noqa: E402
+from uavarm_core.rotation import euler_to_rot  # noqa: E402
+from uavarm_core.signals import CONTROLLER_INPUT_SIGNALS, U_SIGNALS, names  # noqa: E402
+
+
+def best_us(fn, number: int, repeat: int = 5) -> float:
+    return min(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e6
+
+
+def aba_us() -> float:
+    import pinocchio as pin
+    from oracle import pin_config, pinocchio_model
+
+    chain = arm_chain(ModelParams())
+    model = pinocchio_model(chain)
+    data = model.createData()
+    rng = np.random.default_rng(1)
+    R = euler_to_rot(rng.normal(scale=0.3, size=3))
+    q, xi, tau = rng.normal(size=2), rng.normal(size=8), rng.normal(size=8)
+    qp = pin_config(np.zeros(3), R, q)
+    return best_us(lambda: pin.aba(model, data, qp, xi, tau), 5000)
+
+
+def hover_inputs() -> list:
+    """The controller's inputs at the default hover, the reference on the EE."""
+    from uavarm_core.fmi_support import controller_spec
+
+    return [float(v.start) for v in controller_spec().variables if v.causality == "input"]
+
+
+def line(what: str, us: float, aba: float) -> None:
+    print(f"  {what:<44s} {us:9.2f} us  {us / aba:8.1f} aba units")
+
+
+def bench_core(aba: float) -> None:
+    x0 = hover_inputs()
+    print("control step on the core (output + advance, new inputs every call):")
+    for mode, name in ((0, "coordinated"), (2, "decoupled")):
+        for backend in ("c", "python", "reference"):
+            p = ControllerParams()
+            p.mode = mode
+            ctrl = Controller(p, backend=backend)
+            k = [0]
+
+            def step():
+                x = list(x0)
+                x[2] += 1e-6 * (k[0] % 7)
+                k[0] += 1
+                ctrl.output_values(x)
+                ctrl.advance_values(x, 1e-3)
+
+            n = 2000 if backend == "c" else 200
+            line(f"{name}, {ctrl.backend}", best_us(step, n, 3), aba)
+
+
+def bench_loop(aba: float, t_end: float) -> None:
+    run_loop(LoopConfig(scenario="circle", t_end=0.01))  # kernels traced and loaded
+    t0 = time.perf_counter()
+    res = run_loop(LoopConfig(scenario="circle", t_end=t_end))
+    wall = time.perf_counter() - t0
+    assert res["error"] is None
+    steps = round(t_end / 1e-3)
+    print(f"core loop, circle, {t_end:g} s at 1 ms (plant + reference + controller):")
+    line("per step", wall / steps * 1e6, aba)
+
+
+def bench_fmu(aba: float) -> None:
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    from build_fmu.build import build_all
+
+    with tempfile.TemporaryDirectory() as tmp:
+        built = {f.name: f for f in build_all(Path(tmp))}
+        path = built["UAVARMController"].path
+        md = read_model_description(str(path))
+        unzip = extract(str(path))
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        t0 = time.perf_counter()
+        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
+                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        t_init = time.perf_counter() - t0
+        ins = [vr[n] for n in names(CONTROLLER_INPUT_SIGNALS)]
+        uvr = [vr[n] for n in names(U_SIGNALS)]
+        vals = hover_inputs()
+        k = [0]
+
+        def step():
+            vals[2] = 1.0 + 1e-6 * (k[0] % 7)  # a new measurement each call: no cached output
+            k[0] += 1
+            fmu.setReal(ins, vals)
+            fmu.getReal(uvr)
+            fmu.doStep(k[0] * 1e-3, 1e-3)
+
+        print("controller FMU through FMPy:")
+        line(f"set {len(ins)} inputs + get u + doStep", best_us(step, 1000, 3), aba)
+        line("instantiate to exitInitializationMode", t_init * 1e6, aba)
+        fmu.terminate()
+        fmu.freeInstance()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--t-end", type=float, default=4.0)
+    ap.add_argument("--skip-fmu", action="store_true")
+    args = ap.parse_args(argv)
+    aba = aba_us()
+    print(f"pinocchio.aba (C++), default arm: {aba:.2f} us = 1 aba unit")
+    bench_core(aba)
+    bench_loop(aba, args.t_end)
+    if not args.skip_fmu:
+        bench_fmu(aba)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

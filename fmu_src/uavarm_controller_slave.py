@@ -10,20 +10,41 @@ Inputs the controller cannot act on (non-finite, or an EE reference too close to
 singularity) never make a getter fail or return NaN: the outputs keep their last valid values
 (the hover command of the model copy before any) and a warning is logged; ``do_step`` then
 returns False (fmi2Discard) naming the input, with the state unchanged.
+
+The coordinated and decoupled laws run as one generated kernel call per step
+(``uavarm_core.control_law``). A built FMU ships the kernels in ``resources/kernels/``
+(compiled for linux64, with their Python as the fallback), so that instantiation neither traces
+nor compiles; a parameter set of another model structure (a zero of the defaults made nonzero)
+makes the controller trace its law again, with a warning in the log. From the source tree (no
+``kernels`` folder) the law is traced once per process.
 """
 import copy
 import math
+from pathlib import Path
 
 import uavarm_boot
 
 if getattr(uavarm_boot, "BOOT_API", 0) < 2:
     raise ImportError(f"uavarm_boot at {uavarm_boot.__file__} is too old (BOOT_API < 2)")
 boot = uavarm_boot.load_bundled(__file__, "uavarm_boot")  # this FMU's own copy
-core = boot.load_bundled(__file__, "uavarm_core", submodules=("fmi_support", "controller", "control_law"))
+core = boot.load_bundled(__file__, "uavarm_core", submodules=("codegen", "fmi_support", "controller", "control_law"))
 fmi = core.fmi_support
+
+KERNEL_DIR = Path(__file__).resolve().parent / "kernels"
+KERNEL_BUNDLE = "controller"
 # The law's flat outputs (u, then control_law.DIAGNOSTICS) under their FMU names.
 _DIAGNOSTIC_NAMES = {"V": "lyapunov.V", "err_pos": "err.pos", "err_att": "err.att",
                      "V1": "lyapunov.V1", "V2": "lyapunov.V2", "V3": "lyapunov.V3"}
+
+
+def shipped_kernels():
+    """``(library, note)``: this FMU's shipped control kernels (None without them) and why not."""
+    if not (KERNEL_DIR / f"{KERNEL_BUNDLE}.json").is_file():
+        return None, ""
+    try:
+        return core.codegen.load_bundle(KERNEL_DIR, KERNEL_BUNDLE), ""
+    except core.codegen.CodegenError as exc:
+        return None, f"the shipped controller kernels cannot be used ({exc}); traced again"
 
 
 class UAVARMController(boot.CoreSlave):
@@ -44,9 +65,16 @@ class UAVARMController(boot.CoreSlave):
         self._out_at = {name: k for k, name in enumerate(out_names)}
         self._from_law = tuple(law_names.index(name) for name in out_names)  # spec order <- law order
 
-    def _build_controller(self):
+    def _build_controller(self, report=False):
         values = self.param_values()
-        return core.controller.Controller(copy.deepcopy(self.params)), values
+        kernels, note = shipped_kernels()
+        ctrl = core.controller.Controller(copy.deepcopy(self.params), kernels=kernels)
+        if report:
+            if ctrl.kernel_note:
+                note = f"the shipped controller kernels do not fit these parameters ({ctrl.kernel_note}); traced again"
+            if note:
+                self._warning(note)
+        return ctrl, values
 
     def _controller_now(self):
         """The controller that answers the getters: a provisional one before initialization."""
@@ -76,7 +104,7 @@ class UAVARMController(boot.CoreSlave):
 
     def _initialize(self):
         self._t = self._t0
-        self._ctrl, self._ctrl_params = self._build_controller()
+        self._ctrl, self._ctrl_params = self._build_controller(report=True)
         self._provisional = None
         self._y = None
         # Compute the outputs now: a mode that cannot run or a singular reference is then

@@ -718,22 +718,39 @@ class LawKernel:
         ``"reference"`` runs the law itself on floats (the readable reference, slow); ``"c"``
         or ``"python"`` the generated kernel; None or ``"auto"`` C when it can be had
         (:func:`uavarm_core.codegen.backend_choice`).
+    library : uavarm_core.codegen.KernelLibrary, optional
+        Kernels to use when they fit (an FMU's shipped ones); otherwise the law is traced.
 
     Attributes
     ----------
     backend : str
         What runs: ``"c"``, ``"python"`` or ``"reference"``.
+    origin : str
+        ``"given"`` (``library`` served), ``"traced"`` or ``"reference"``.
+    note : str
+        Why ``library`` did not serve (empty otherwise).
     """
 
-    def __init__(self, K: ChainConstants, g: float, mode: str, gains, backend: str | None = None):
+    def __init__(self, K: ChainConstants, g: float, mode: str, gains, backend: str | None = None,
+                 library=None):
         self.K, self.g, self.mode = K, float(g), mode
         self._want = None if backend in (None, "auto") else backend
         self._chain = K.vector(self.g)
+        self.note = ""
         if backend == "reference":
-            self.lib, self.backend = None, "reference"
-        else:
-            self.lib = law_library(K, self.g, mode, gains, self._want)
-            self.backend = self.lib.backend
+            self.lib, self.backend, self.origin = None, "reference", "reference"
+            return
+        if library is not None:
+            try:
+                if kernel_name(mode) not in library.sources:
+                    raise codegen.StructureError(f"no kernel {kernel_name(mode)} in {library.tag}")
+                library.bind(kernel_name(mode), chain=self._chain, gains=[float(v) for v in gains])
+                self.lib, self.backend, self.origin = library, library.backend, "given"
+                return
+            except codegen.StructureError as exc:
+                self.note = str(exc)
+        self.lib = law_library(K, self.g, mode, gains, self._want)
+        self.backend, self.origin = self.lib.backend, "traced"
 
     def bind(self, gains):
         """``f(x) -> outputs`` with ``gains`` bound; ``x`` the run-time inputs."""

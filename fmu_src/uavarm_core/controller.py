@@ -36,7 +36,7 @@ from .dynamics import arm_ee_kinematics, coriolis_matrix
 from .fastdyn import FastDynamics
 from .filters import command_filter_transition, low_pass_factor
 from .params import ModelParams, validate_model_params
-from .paramtools import ParameterError, group, param
+from .paramtools import ParameterError, get_param, group, param
 from .rotation import euler_to_rot, quat_to_rot, rot_to_euler, so3_log
 
 MODES = {0: "coordinated", 1: "paper", 2: "decoupled"}
@@ -172,6 +172,36 @@ def _input_fields(n: int) -> tuple[tuple[str, int, int], ...]:
     return tuple(out)
 
 
+def gain_vector(p: ControllerParams, mode: str, dt: float) -> list:
+    """The control step's constant vector ``gains`` (:mod:`.control_law` layout): the mode's
+    gains, the shared model scalars, the step ``dt`` [s] and the filters' coefficients for it."""
+    if mode == "coordinated":
+        gains = [float(getattr(p.coord, k)) for k in law.COORD_GAINS]
+    else:
+        gains = [float(getattr(p.decoupled, k)) for k in law.DECOUPLED_GAINS]
+    lam_p, lam_att = _lambda_gains(p.paper)
+    lam = {"paper.lam_p": lam_p, "paper.lam_att": lam_att, "dt": float(dt)}
+    shared = [float(lam[k]) if k in lam else float(get_param(p, k)) for k in law.SHARED_PARAMS]
+    if mode == "coordinated":
+        c = p.coord
+        coeffs = (list(command_filter_transition(c.offset_filter, dt))
+                  + list(command_filter_transition(c.offset_filter1, dt))
+                  + list(command_filter_transition(c.tilt_filter, dt))
+                  + [low_pass_factor(c.offset_tau, dt)])
+    else:
+        coeffs = list(command_filter_transition(p.decoupled.ref_filter, dt))
+    return gains + shared + coeffs
+
+
+def shipped_kernels() -> dict:
+    """The kernel libraries a controller FMU ships (``build_fmu``): ``{"controller": sources}``,
+    the control step of both laws traced for the default parameters' structure."""
+    p = ControllerParams()
+    K = law.ChainConstants(arm_chain(p))
+    return {"controller": [law.law_source(K, p.g, mode, gain_vector(p, mode, DEFAULT_STEP))
+                           for mode in law.STEPS]}
+
+
 def _lambda_gains(paper) -> tuple[float, float]:
     """``(lam_p, lam_att)``, the position and attitude blocks of the paper's Lambda (eq. 34).
 
@@ -187,12 +217,16 @@ class Controller:
     ----------
     params : ControllerParams
     backend : {None, "auto", "c", "python", "reference"}
-        How the control step runs (:func:`.control_law.law_kernel`): by default the generated
+        How the control step runs (:class:`.control_law.LawKernel`): by default the generated
         C kernel, the generated Python without a compiler; ``"reference"`` runs the scalar law
         itself on floats. Not used by the paper mode.
+    kernels : uavarm_core.codegen.KernelLibrary, optional
+        Control-step kernels to use (an FMU's shipped ones, :func:`shipped_kernels`); when
+        they were traced for another structure of the model the law is traced again
+        (:attr:`kernel_note` says why).
     """
 
-    def __init__(self, params: ControllerParams, backend: str | None = None):
+    def __init__(self, params: ControllerParams, backend: str | None = None, kernels=None):
         validate_controller_params(params)
         self.params = params
         self.chain = arm_chain(params)
@@ -212,21 +246,12 @@ class Controller:
         self.backend = None  # how the law runs (None for the paper law, on numpy)
         self._state_c = [0.0] * law.layout_size(law.COORD_STATE)
         self._state_d = [0.0] * law.layout_size(law.DECOUPLED_STATE)
+        self.kernel_note = ""  # why given kernels were not used (empty when they were)
         if self.mode in law.STEPS:
-            gains_obj, gain_names = ((p.coord, law.COORD_GAINS) if self.mode == "coordinated"
-                                     else (p.decoupled, law.DECOUPLED_GAINS))
-            shared = {"drag.lin.x": p.drag.lin.x,
-                      "drag.lin.y": p.drag.lin.y, "drag.lin.z": p.drag.lin.z,
-                      "drag.rot.x": p.drag.rot.x, "drag.rot.y": p.drag.rot.y,
-                      "drag.rot.z": p.drag.rot.z, "arm.friction": p.arm.friction,
-                      "body.I.xx": p.body.I.xx, "body.I.yy": p.body.I.yy,
-                      "body.I.zz": p.body.I.zz}
-            shared["paper.lam_p"], shared["paper.lam_att"] = _lambda_gains(p.paper)
-            self._fixed = ([float(getattr(gains_obj, k)) for k in gain_names]
-                           + [float(shared[k]) for k in law.SHARED_PARAMS[:-1]])
             self._kernel = law.LawKernel(law.ChainConstants(self.chain), float(p.g), self.mode,
-                                         self._gains(self._dt), backend)
+                                         self._gains(self._dt), backend, kernels)
             self.backend = self._kernel.backend
+            self.kernel_note = self._kernel.note
             self._bound: dict[float, object] = {}  # the step bound to each dt's gain vector
             self._n_state = len(self._state_c if self.mode == "coordinated" else self._state_d)
 
@@ -374,28 +399,16 @@ class Controller:
         return x + self._state() + self._gains(dt)
 
     def _gains(self, dt: float) -> list:
-        return self._fixed + [dt] + self._coeff(dt)
+        g = self._coeffs.get(dt)
+        if g is None:
+            g = self._coeffs[dt] = gain_vector(self.params, self.mode, dt)
+        return g
 
     def _law(self, dt: float):
         f = self._bound.get(dt)
         if f is None:
             f = self._bound[dt] = self._kernel.bind(self._gains(dt))
         return f
-
-    def _coeff(self, dt: float) -> list:
-        c = self._coeffs.get(dt)
-        if c is None:
-            p = self.params
-            if self.mode == "coordinated":
-                g = p.coord
-                c = (list(command_filter_transition(g.offset_filter, dt))
-                     + list(command_filter_transition(g.offset_filter1, dt))
-                     + list(command_filter_transition(g.tilt_filter, dt))
-                     + [low_pass_factor(g.offset_tau, dt)])
-            else:
-                c = list(command_filter_transition(p.decoupled.ref_filter, dt))
-            self._coeffs[dt] = c
-        return c
 
     def _unflat(self, x: list):
         a = {name: np.array(x[k:k + size]) for name, k, size in self._fields}

@@ -243,3 +243,38 @@ def test_one_kernel_serves_other_gains_and_model_parameters():
         ctrl.advance(meas, ref, 1e-3)
         oracle.advance(meas, ref, 1e-3)
     assert ctrl.get_state() == oracle.get_state()
+
+
+def test_shipped_kernels_serve_the_controller(tmp_path):
+    """What an FMU ships (``controller.shipped_kernels`` written as a bundle) is used as it is
+    for the defaults and changed gains, and equals the kernel traced in the process."""
+    from uavarm_core.controller import shipped_kernels
+
+    (name, sources), = shipped_kernels().items()
+    codegen.write_bundle(tmp_path, name, sources, compile=codegen.find_compiler() is not None)
+    lib = codegen.load_bundle(tmp_path, name)
+    rng = np.random.default_rng(8)
+    for mode in MODES:
+        p = _params(MODES[mode])
+        p.coord.att_kp, p.decoupled.kx, p.body.m = 500.0, 12.0, 1.6
+        shipped, traced = Controller(p, kernels=lib), Controller(p)
+        assert shipped._kernel.origin == "given" and shipped.kernel_note == ""
+        for _ in range(4):
+            meas, ref = _random_case(rng, 0.3)
+            assert _flat(shipped.output(meas, ref)).tolist() == _flat(traced.output(meas, ref)).tolist()
+            shipped.advance(meas, ref, 1e-3)
+            traced.advance(meas, ref, 1e-3)
+
+
+def test_kernels_of_another_structure_are_traced_again():
+    """A kernel traced with a zero gain folds it; a nonzero value there needs its own trace,
+    which the controller does (and says why) instead of computing with the folded zero."""
+    p0 = _params(0)
+    p0.drag.rot.x = 0.0
+    folded = Controller(p0)
+    p = _params(0)
+    ctrl = Controller(p, kernels=folded._kernel.lib)
+    assert ctrl._kernel.origin == "traced" and "traced for a zero" in ctrl.kernel_note
+    oracle = Controller(p, backend="reference")
+    meas, ref = _random_case(np.random.default_rng(2), 0.3)
+    assert _flat(ctrl.output(meas, ref)).tolist() == _flat(oracle.output(meas, ref)).tolist()

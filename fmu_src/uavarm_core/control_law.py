@@ -13,18 +13,24 @@ data-dependent choice, no numpy), and it calls the traceable model recursions of
 * traced, it becomes straight-line generated code (Python or C), bit for bit the same floats.
 
 What each law does is in docs/controller.md; :class:`uavarm_core.controller.Controller` packs
-the inputs (:func:`kernel_inputs`), runs a step and unpacks it.
+the inputs (:meth:`~uavarm_core.controller.Controller.kernel_inputs`), runs a step and unpacks
+it; :class:`LawKernel` gives the step as a generated kernel.
 
-Layouts (flat lists; ``n`` joints, ``S`` the law's state size):
+Layouts (flat lists; ``n`` joints, ``S`` the law's state size), in this order:
 
-* inputs: the measurement ``p (3), quat (4), v (3), omega (3), q (n), dq (n)``, the reference
-  ``p, euler, v, euler_rate, a, euler_acc`` (3 each), the state (:data:`COORD_STATE` or
-  :data:`DECOUPLED_STATE`), the gains (:data:`COORD_GAINS` or :data:`DECOUPLED_GAINS`), the
-  shared scalars :data:`SHARED_PARAMS` and the filter coefficients (:data:`COORD_COEFFS` or
-  :data:`DECOUPLED_COEFFS`: exact transition matrices of the command filters over ``dt``,
-  row-major, and the low-pass factor);
+* run-time inputs (:func:`state_input_size`): the measurement ``p (3), quat (4), v (3),
+  omega (3), q (n), dq (n)``, the reference ``p, euler, v, euler_rate, a, euler_acc`` (3 each),
+  the state (:data:`COORD_STATE` or :data:`DECOUPLED_STATE`);
+* the gain vector, constant over a run (the kernel's constant ``gains``): the mode's gains
+  (:data:`COORD_GAINS` or :data:`DECOUPLED_GAINS`), the shared scalars :data:`SHARED_PARAMS`
+  (ending with the step ``dt``) and the filter coefficients for ``dt`` (:data:`COORD_COEFFS`
+  or :data:`DECOUPLED_COEFFS`: exact transition matrices of the command filters, row-major,
+  and the low-pass factor);
 * outputs: ``u (4 + n)``, :data:`DIAGNOSTICS`, the state at the start of the step (``S``) and
   the state after the step (``S``).
+
+The model's numbers (masses, inertias, lengths, ``g``) are the chain's constants
+(:class:`~uavarm_core.fastdyn.ChainConstants`), the kernel's constant ``chain``.
 """
 from __future__ import annotations
 
@@ -43,7 +49,7 @@ from .lyapunov import paper_lyapunov
 from .scalar import asin, atan2, clamp, cos, fmax, fmin, remainder, select, sin, sqrt, tan
 
 TWO_PI = 2.0 * math.pi
-# Below this norm a direction is left as it is instead of normalised (as ``_unit`` did).
+# Below this norm a direction is left as it is instead of normalised.
 UNIT_EPS = 1e-12
 # so3_log switches to its small-angle and near-pi forms this close to 0 and pi [rad].
 LOG_EPS = 1e-6
@@ -51,7 +57,6 @@ LOG_EPS = 1e-6
 FORCE_EPS = 1e-9
 
 # Names once: the layouts of the kernel's flat inputs and outputs.
-MEAS_FIELDS = ("p", "quat", "v", "omega", "q", "dq")
 REF_FIELDS = ("p", "euler", "v", "euler_rate", "a", "euler_acc")
 COORD_GAINS = ("pos_kp", "pos_kd", "pos_ki", "pos_i_max", "pos_err_max", "vel_err_max",
                "tilt_max", "lift_min", "offset_corr_max", "tilt_kp", "tilt_kd", "att_kp", "att_kd")
@@ -261,7 +266,7 @@ def so3_log(R):
 
 def command_filter_advance(P, u, y, dy, ddy):
     """Third-order command filter moved over a step with ``u`` held (``P``: flat 3x3
-    transition of the deviation from ``u``, see :class:`uavarm_core.filters.CommandFilter`)."""
+    transition of the deviation from ``u``, see :mod:`uavarm_core.filters`)."""
     y1, dy1, ddy1 = [], [], []
     for i in range(len(u)):
         x0, x1, x2 = y[i] - u[i], dy[i], ddy[i]

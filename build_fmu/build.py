@@ -67,7 +67,7 @@ _FMUS = {
 # (resources/kernels/<bundle>.*; the slave loads them with uavarm_core.codegen.load_bundle).
 KERNEL_PROVIDERS: dict[str, tuple[str, ...]] = {
     "UAVARMPlant": ("plant",),
-    "UAVARMController": (),
+    "UAVARMController": ("controller",),
     "UAVARMReference": (),
 }
 KERNEL_FOLDER = "kernels"

@@ -30,19 +30,23 @@ boot = uavarm_boot.load_bundled(__file__, "uavarm_boot")  # this FMU's own copy
 core = boot.load_bundled(__file__, "uavarm_core", submodules=("codegen", "fmi_support", "controller", "control_law"))
 fmi = core.fmi_support
 
-KERNEL_DIR = Path(__file__).resolve().parent / "kernels"
+KERNEL_FOLDER = "kernels"
 KERNEL_BUNDLE = "controller"
 # The law's flat outputs (u, then control_law.DIAGNOSTICS) under their FMU names.
 _DIAGNOSTIC_NAMES = {"V": "lyapunov.V", "err_pos": "err.pos", "err_att": "err.att",
                      "V1": "lyapunov.V1", "V2": "lyapunov.V2", "V3": "lyapunov.V3"}
 
 
-def shipped_kernels():
-    """``(library, note)``: this FMU's shipped control kernels (None without them) and why not."""
-    if not (KERNEL_DIR / f"{KERNEL_BUNDLE}.json").is_file():
+def shipped_kernels(resources):
+    """``(library, note)``: the control kernels shipped in the instance's ``resources`` folder
+    (None without them) and why they cannot be used."""
+    # The instance's own resources, not this module's folder: the module is imported once per
+    # process, and the first instance's extracted folder goes when that instance is freed.
+    folder = Path(resources or Path(__file__).resolve().parent) / KERNEL_FOLDER
+    if not (folder / f"{KERNEL_BUNDLE}.json").is_file():
         return None, ""
     try:
-        return core.codegen.load_bundle(KERNEL_DIR, KERNEL_BUNDLE), ""
+        return core.codegen.load_bundle(folder, KERNEL_BUNDLE), ""
     except core.codegen.CodegenError as exc:
         return None, f"the shipped controller kernels cannot be used ({exc}); traced again"
 
@@ -67,7 +71,7 @@ class UAVARMController(boot.CoreSlave):
 
     def _build_controller(self, report=False):
         values = self.param_values()
-        kernels, note = shipped_kernels()
+        kernels, note = shipped_kernels(self.resources)
         ctrl = core.controller.Controller(copy.deepcopy(self.params), kernels=kernels)
         if report:
             if ctrl.kernel_note:

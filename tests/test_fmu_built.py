@@ -117,7 +117,7 @@ def test_archive_contents(built, name):
             assert pyc[8:16] == importlib.util.source_hash(data), src
 
 
-def test_plant_ships_its_kernels_and_the_others_none(built):
+def test_plant_and_controller_ship_their_kernels_and_the_reference_none(built):
     from uavarm_core import codegen
 
     compiled = codegen.find_compiler() is not None and codegen.backend_choice() != "python"
@@ -129,8 +129,50 @@ def test_plant_ships_its_kernels_and_the_others_none(built):
     assert expected <= names
     assert ("resources/kernels/plant.so" in names) is compiled
     assert [k["name"] for k in manifest["kernels"]] == ["rk4_free", "rk4_force", "outputs"]
-    for name in ("UAVARMController", "UAVARMReference"):
-        assert built[name].kernels == ()
+    assert built["UAVARMController"].kernels == (("controller", compiled),)
+    with zipfile.ZipFile(built["UAVARMController"].path) as zf:
+        names = set(zf.namelist())
+        manifest = json.loads(zf.read("resources/kernels/controller.json"))
+    assert {f"resources/kernels/controller.{x}" for x in ("json", "py", "c")} <= names
+    assert ("resources/kernels/controller.so" in names) is compiled
+    assert [k["name"] for k in manifest["kernels"]] == ["coordinated_step", "decoupled_step"]
+    assert built["UAVARMReference"].kernels == ()
+
+
+@pytest.mark.parametrize("mode", [0, 2])
+def test_controller_runs_the_shipped_kernels_for_other_parameters(built, opened, mode):
+    """No trace at instantiation, and the shipped control kernels serve changed gains and
+    model parameters: the FMU's outputs over steps equal the core's bit for bit."""
+    from uavarm_core.paramtools import set_param
+
+    values = {"mode": mode, "body.m": 1.7, "payload.m": 0.1, "coord.pos_kp": 40.0, "decoupled.kx": 12.0}
+    y = PlantModel(PlantParams()).outputs()
+    x = {n: float(y[n]) for n in CONTROLLER_INPUTS if n in y}
+    x.update({n: 0.0 for n in CONTROLLER_INPUTS if n not in y})
+    x.update({"ref.p.x": 0.05, "ref.p.z": 0.6, "ref.euler.psi": 0.1, "ref.v.x": 0.1, "ref.a.y": 0.2})
+    inst = opened(built["UAVARMController"], "kernels")
+    inst.initialize(params=values, inputs=x)
+    core = built["UAVARMController"].core_module
+    law_mod, codegen_mod = sys.modules[f"{core}.control_law"], sys.modules[f"{core}.codegen"]
+    assert len(law_mod._LIBRARIES) == 0  # nothing traced in the FMU's core
+    resources = str(Path(inst.unzip_dir).resolve() / "resources" / "kernels")
+    (lib,) = [v for k, v in codegen_mod._BUNDLES.items() if k[:2] == (resources, "controller")]
+    compiled = codegen_mod.find_compiler() is not None and codegen_mod.backend_choice() != "python"
+    assert lib.backend == ("c" if compiled else "python")
+    assert not [m for _, m in inst.messages if "traced again" in m]
+    p = ControllerParams()
+    for k, v in values.items():
+        set_param(p, k, v)
+    ref = Controller(p)
+    ref.output_values([x[n] for n in CONTROLLER_INPUTS])  # the filters start where the FMU's did
+    for k in range(20):
+        x["p.x"] = 0.002 * k
+        inst.set(x)
+        flat = [x[n] for n in CONTROLLER_INPUTS]
+        want = ref.output_values(flat)
+        assert inst.get(U_NAMES) == want[:len(U_NAMES)], k
+        inst.fmu.doStep(k * 1e-3, 1e-3)
+        ref.advance_values(flat, 1e-3)
 
 
 def test_plant_runs_the_shipped_kernels_for_other_parameters(built, opened):

@@ -742,6 +742,7 @@ class LawKernel:
         self._want = None if backend in (None, "auto") else backend
         self._chain = K.vector(self.g)
         self.note = ""
+        self._first = None  # (gains, bound kernel) of the check that ``library`` fits
         if backend == "reference":
             self.lib, self.backend, self.origin = None, "reference", "reference"
             return
@@ -749,7 +750,8 @@ class LawKernel:
             try:
                 if kernel_name(mode) not in library.sources:
                     raise codegen.StructureError(f"no kernel {kernel_name(mode)} in {library.tag}")
-                library.bind(kernel_name(mode), chain=self._chain, gains=[float(v) for v in gains])
+                gains = [float(v) for v in gains]
+                self._first = (gains, library.bind(kernel_name(mode), chain=self._chain, gains=gains))
                 self.lib, self.backend, self.origin = library, library.backend, "given"
                 return
             except codegen.StructureError as exc:
@@ -760,6 +762,8 @@ class LawKernel:
     def bind(self, gains):
         """``f(x) -> outputs`` with ``gains`` bound; ``x`` the run-time inputs."""
         gains = [float(v) for v in gains]
+        if self._first is not None and self._first[0] == gains:
+            return self._first[1]
         if self.lib is None:
             step, K, g = STEPS[self.mode], self.K, self.g
             return lambda x: step(K, g, x + gains)

@@ -278,3 +278,14 @@ def test_kernels_of_another_structure_are_traced_again():
     oracle = Controller(p, backend="reference")
     meas, ref = _random_case(np.random.default_rng(2), 0.3)
     assert _flat(ctrl.output(meas, ref)).tolist() == _flat(oracle.output(meas, ref)).tolist()
+
+
+def test_controller_input_starts_need_no_plant_kernels():
+    """The controller FMU's start values come from the plant's initial outputs on floats
+    (no kernel traced at its instantiation): exactly what a constructed plant reports."""
+    from uavarm_core.params import PlantParams
+    from uavarm_core.plant import PlantModel, initial_outputs
+
+    p = PlantParams()
+    p.init.euler.psi, p.init.q1, p.arm.l2 = 0.4, 0.2, 0.3
+    assert initial_outputs(p) == PlantModel(p).outputs()

@@ -18,7 +18,7 @@ import numpy as np
 from .controller import ControlOutput, Controller, ControllerParams, Reference
 from .params import PlantParams
 from .paramtools import ParamInfo, iter_params, set_param
-from .plant import PlantModel
+from .plant import initial_outputs
 from .reference import REF_OUTPUT_INFO, REF_OUTPUTS, SCENARIO_BY_ID, ReferenceParams
 from .signals import (
     CONTROLLER_INPUT_SIGNALS,
@@ -174,7 +174,7 @@ def plant_spec() -> FmuSpec:
 
 def _controller_input_starts() -> dict[str, float]:
     """Start values: the default plant at its initial pose, the EE reference on its EE."""
-    y = PlantModel(PlantParams()).outputs()
+    y = initial_outputs(PlantParams())  # on floats: building a PlantModel would trace its kernels
     starts = {name: float(y[name]) for name in STATE_NAMES}
     for name in REF_NAMES:
         starts[name] = 0.0

@@ -288,6 +288,33 @@ def shipped_kernels() -> dict:
     return {"plant": plant_kernels(ChainConstants(arm_chain(p)), p.g, _plant_constants(p))}
 
 
+def initial_state(params: PlantParams, chain: Chain) -> tuple[list, list]:
+    """``(x, thrust)`` at the start of a run: the state from ``params.init`` (layout of
+    :class:`StateLayout`) and the rotor thrusts [N], the hover share of the total weight."""
+    ini = params.init
+    n = chain.n
+    quat = euler_to_quat(np.array([ini.euler.phi, ini.euler.theta, ini.euler.psi]))
+    q0 = [ini.q1, ini.q2][:n] + [0.0] * max(0, n - 2)
+    dq0 = [ini.dq1, ini.dq2][:n] + [0.0] * max(0, n - 2)
+    x = ([ini.p.x, ini.p.y, ini.p.z] + [float(c) for c in quat] + q0
+         + [ini.v.x, ini.v.y, ini.v.z, ini.omega.x, ini.omega.y, ini.omega.z] + dq0)
+    # The motors start at the hover share of the total weight: every scenario starts in
+    # hover, and the motor state must not depend on an input (no direct feedthrough).
+    hover = chain.total_mass * params.g / 4.0
+    return x, [min(max(hover, 0.0), params.rotor.f_max)] * 4
+
+
+def initial_outputs(params: PlantParams) -> dict[str, float]:
+    """The plant's outputs at its initial state, by name, from the output recursion run on
+    floats: what :meth:`PlantModel.outputs` gives after construction, without tracing a kernel
+    (for start values that must not cost a trace, e.g. the controller FMU's inputs)."""
+    validate_plant_params(params)
+    chain = arm_chain(params)
+    x, thrust = initial_state(params, chain)
+    values = output_vector_rec(ChainConstants(chain), float(params.g), StateLayout(chain.n), x, thrust)
+    return dict(zip(output_names(chain.n), values))
+
+
 class PlantModel:
     """The flying arm as a stepping simulator.
 
@@ -362,22 +389,7 @@ class PlantModel:
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
         """Set the initial state from ``params.init`` (hover thrust in the motors)."""
-        ini = self.params.init
-        n = self.chain.n
-        quat = euler_to_quat(np.array([ini.euler.phi, ini.euler.theta, ini.euler.psi]))
-        q0 = [ini.q1, ini.q2][:n] + [0.0] * max(0, n - 2)
-        dq0 = [ini.dq1, ini.dq2][:n] + [0.0] * max(0, n - 2)
-        self.x = (
-            [ini.p.x, ini.p.y, ini.p.z]
-            + [float(c) for c in quat]
-            + q0
-            + [ini.v.x, ini.v.y, ini.v.z, ini.omega.x, ini.omega.y, ini.omega.z]
-            + dq0
-        )
-        # The motors start at the hover share of the total weight: every scenario starts in
-        # hover, and the motor state must not depend on an input (no direct feedthrough).
-        hover = self.chain.total_mass * self.params.g / 4.0
-        self.thrust = [min(max(hover, 0.0), self.rotors.f_max)] * 4
+        self.x, self.thrust = initial_state(self.params, self.chain)
         self.t = 0.0
         self._check_state(self.x, self.t)
 

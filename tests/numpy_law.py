@@ -334,9 +334,9 @@ class NumpyController:
 
     def lyapunov(self, ref: Reference, ee, R: np.ndarray, Theta_r: np.ndarray):
         """The paper's ``(V1, V2, V3, V)`` with the mode's own UAV attitude reference."""
-        lam = self.params.paper.lam
-        return paper_V(ee, ref, rot_to_euler(R), Theta_r, getattr(self.params.paper, "lam_p", lam),
-                       getattr(self.params.paper, "lam_att", lam))
+        g = self.params.paper
+        lam_p, lam_att = (g.lam_p, g.lam_att) if hasattr(g, "lam_p") else (g.lam, g.lam)
+        return paper_V(ee, ref, rot_to_euler(R), Theta_r, lam_p, lam_att)
 
     # ------------------------------------------------------------------ coordinated
     def _coordinated(self, meas: Measurement, ref: Reference):

@@ -205,9 +205,11 @@ def shipped_kernels() -> dict:
 def _lambda_gains(paper) -> tuple[float, float]:
     """``(lam_p, lam_att)``, the position and attitude blocks of the paper's Lambda (eq. 34).
 
-    One ``paper.lam`` serves both while the paper gains have no separate blocks.
+    One ``paper.lam`` serves both where the paper gains have no separate blocks.
     """
-    return getattr(paper, "lam_p", paper.lam), getattr(paper, "lam_att", paper.lam)
+    if hasattr(paper, "lam_p"):
+        return paper.lam_p, paper.lam_att
+    return paper.lam, paper.lam
 
 
 class Controller:

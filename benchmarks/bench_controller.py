@@ -1,7 +1,8 @@
 """Speed of the controller in one run, in microseconds and in aba units.
 
 Prints (asserts nothing), each figure beside its ratio to Pinocchio's ``aba`` on the default
-arm timed in the same process:
+arm, timed in the same process just before the row (the machine's load changes from row to
+row):
 
 1. the control step on the core (``Controller.output_values`` + ``advance_values``, new
    inputs every call) for each law and backend;
@@ -60,10 +61,10 @@ def hover_inputs() -> list:
 
 
 def line(what: str, us: float, aba: float) -> None:
-    print(f"  {what:<44s} {us:9.2f} us  {us / aba:8.1f} aba units")
+    print(f"  {what:<44s} {us:9.2f} us  {us / aba:8.1f} aba units  (aba {aba:.2f} us)")
 
 
-def bench_core(aba: float) -> None:
+def bench_core() -> None:
     x0 = hover_inputs()
     print("control step on the core (output + advance, new inputs every call):")
     for mode, name in ((0, "coordinated"), (2, "decoupled")):
@@ -81,11 +82,13 @@ def bench_core(aba: float) -> None:
                 ctrl.advance_values(x, 1e-3)
 
             n = 2000 if backend == "c" else 200
+            aba = aba_us()
             line(f"{name}, {ctrl.backend}", best_us(step, n, 3), aba)
 
 
-def bench_loop(aba: float, t_end: float) -> None:
+def bench_loop(t_end: float) -> None:
     run_loop(LoopConfig(scenario="circle", t_end=0.01))  # kernels traced and loaded
+    aba = aba_us()
     t0 = time.perf_counter()
     res = run_loop(LoopConfig(scenario="circle", t_end=t_end))
     wall = time.perf_counter() - t0
@@ -95,7 +98,7 @@ def bench_loop(aba: float, t_end: float) -> None:
     line("per step", wall / steps * 1e6, aba)
 
 
-def bench_fmu(aba: float) -> None:
+def bench_fmu() -> None:
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
@@ -128,8 +131,9 @@ def bench_fmu(aba: float) -> None:
             fmu.doStep(k[0] * 1e-3, 1e-3)
 
         print("controller FMU through FMPy:")
+        aba = aba_us()
         line(f"set {len(ins)} inputs + get u + doStep", best_us(step, 1000, 3), aba)
-        line("instantiate to exitInitializationMode", t_init * 1e6, aba)
+        line("instantiate to exitInitializationMode (first in process)", t_init * 1e6, aba)
         fmu.terminate()
         fmu.freeInstance()
 
@@ -139,12 +143,11 @@ def main(argv=None) -> int:
     ap.add_argument("--t-end", type=float, default=4.0)
     ap.add_argument("--skip-fmu", action="store_true")
     args = ap.parse_args(argv)
-    aba = aba_us()
-    print(f"pinocchio.aba (C++), default arm: {aba:.2f} us = 1 aba unit")
-    bench_core(aba)
-    bench_loop(aba, args.t_end)
+    print("pinocchio.aba (C++) on the default arm = 1 aba unit")
+    bench_core()
+    bench_loop(args.t_end)
     if not args.skip_fmu:
-        bench_fmu(aba)
+        bench_fmu()
     return 0
 
 

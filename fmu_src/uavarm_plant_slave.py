@@ -25,16 +25,20 @@ boot = uavarm_boot.load_bundled(__file__, "uavarm_boot")  # this FMU's own copy
 core = boot.load_bundled(__file__, "uavarm_core", submodules=("codegen", "fmi_support", "params", "plant"))
 fmi = core.fmi_support
 
-KERNEL_DIR = Path(__file__).resolve().parent / "kernels"
+KERNEL_FOLDER = "kernels"
 KERNEL_BUNDLE = "plant"
 
 
-def shipped_kernels():
-    """``(library, note)``: this FMU's shipped plant kernels (None without them) and why not."""
-    if not (KERNEL_DIR / f"{KERNEL_BUNDLE}.json").is_file():
+def shipped_kernels(resources):
+    """``(library, note)``: the plant kernels shipped in the instance's ``resources`` folder
+    (None without them) and why they cannot be used."""
+    # The instance's own resources, not this module's folder: the module is imported once per
+    # process, and the first instance's extracted folder goes when that instance is freed.
+    folder = Path(resources or Path(__file__).resolve().parent) / KERNEL_FOLDER
+    if not (folder / f"{KERNEL_BUNDLE}.json").is_file():
         return None, ""
     try:
-        return core.codegen.load_bundle(KERNEL_DIR, KERNEL_BUNDLE), ""
+        return core.codegen.load_bundle(folder, KERNEL_BUNDLE), ""
     except core.codegen.CodegenError as exc:
         return None, f"the shipped plant kernels cannot be used ({exc}); traced again"
 
@@ -52,7 +56,7 @@ class UAVARMPlant(boot.CoreSlave):
 
     def _build_model(self, report=False):
         values = self.param_values()
-        kernels, note = shipped_kernels()
+        kernels, note = shipped_kernels(self.resources)
         model = core.plant.PlantModel(copy.deepcopy(self.params), kernels=kernels)
         model.t = self._t0  # the core counts time only for its messages
         if report:

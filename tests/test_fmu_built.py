@@ -186,7 +186,8 @@ def test_plant_runs_the_shipped_kernels_for_other_parameters(built, opened):
     core = built["UAVARMPlant"].core_module
     plant_mod, codegen_mod = sys.modules[f"{core}.plant"], sys.modules[f"{core}.codegen"]
     assert len(plant_mod._LIBRARIES) == 0  # nothing traced in the FMU's core
-    (lib,) = [v for k, v in codegen_mod._BUNDLES.items() if k[1] == "plant"]
+    resources = str(Path(inst.unzip_dir).resolve() / "resources" / "kernels")
+    (lib,) = [v for k, v in codegen_mod._BUNDLES.items() if k[:2] == (resources, "plant")]
     compiled = codegen_mod.find_compiler() is not None and codegen_mod.backend_choice() != "python"
     assert lib.backend == ("c" if compiled else "python")
     assert not [m for _, m in inst.messages if "traced again" in m]

@@ -159,7 +159,6 @@ class ControlOutput:
     V3: float = 0.0      # 1/2 |r_E|^2 (eq. 41)
 
 
-
 def _input_fields(n: int) -> tuple[tuple[str, int, int], ...]:
     """``(name, start, size)`` of the measurement and reference in the flat controller input
     (the order of ``signals.CONTROLLER_INPUT_SIGNALS``)."""
@@ -241,8 +240,8 @@ class Controller:
         self._pack = struct.Struct(f"{self._n_in}d").pack
         self._n_u = 4 + self.n
         self._dt = DEFAULT_STEP
-        self._coeffs: dict[float, list] = {}
-        # (inputs, outputs, state after the step, the step it was computed for)
+        self._gain_vectors: dict[float, list] = {}  # gain_vector() for each step size
+        # (the inputs' bits, outputs, state after the step, the step it was computed for)
         self._last = None
         p = params
         self.backend = None  # how the law runs (None for the paper law, on numpy)
@@ -401,9 +400,9 @@ class Controller:
         return x + self._state() + self._gains(dt)
 
     def _gains(self, dt: float) -> list:
-        g = self._coeffs.get(dt)
+        g = self._gain_vectors.get(dt)
         if g is None:
-            g = self._coeffs[dt] = gain_vector(self.params, self.mode, dt)
+            g = self._gain_vectors[dt] = gain_vector(self.params, self.mode, dt)
         return g
 
     def _law(self, dt: float):

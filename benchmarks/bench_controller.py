@@ -118,21 +118,28 @@ def bench_fmu() -> None:
         fmu.enterInitializationMode()
         fmu.exitInitializationMode()
         t_init = time.perf_counter() - t0
-        ins = [vr[n] for n in names(CONTROLLER_INPUT_SIGNALS)]
-        uvr = [vr[n] for n in names(U_SIGNALS)]
-        vals = hover_inputs()
-        k = [0]
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+        # As the kit's master drives an FMU: FMPy's fmi2SetReal/fmi2GetReal/fmi2DoStep on
+        # value-reference and value arrays allocated once.
+        c = fmu.component
+        in_names, u_names = names(CONTROLLER_INPUT_SIGNALS), names(U_SIGNALS)
+        ins = (fmi2ValueReference * len(in_names))(*(vr[n] for n in in_names))
+        vals = (fmi2Real * len(in_names))(*hover_inputs())
+        uvr = (fmi2ValueReference * len(u_names))(*(vr[n] for n in u_names))
+        u = (fmi2Real * len(u_names))()
+        z0, k = vals[2], [0]
 
         def step():
-            vals[2] = 1.0 + 1e-6 * (k[0] % 7)  # a new measurement each call: no cached output
+            vals[2] = z0 + 1e-6 * (k[0] % 7)  # a new measurement each call: no cached output
             k[0] += 1
-            fmu.setReal(ins, vals)
-            fmu.getReal(uvr)
-            fmu.doStep(k[0] * 1e-3, 1e-3)
+            fmu.fmi2SetReal(c, ins, len(in_names), vals)
+            fmu.fmi2GetReal(c, uvr, len(u_names), u)
+            fmu.fmi2DoStep(c, k[0] * 1e-3, 1e-3, 1)
 
         print("controller FMU through FMPy:")
         aba = aba_us()
-        line(f"set {len(ins)} inputs + get u + doStep", best_us(step, 1000, 3), aba)
+        line(f"set {len(in_names)} inputs + get u + doStep", best_us(step, 1000, 3), aba)
         line("instantiate to exitInitializationMode (first in process)", t_init * 1e6, aba)
         fmu.terminate()
         fmu.freeInstance()

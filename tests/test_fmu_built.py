@@ -154,7 +154,9 @@ def test_controller_runs_the_shipped_kernels_for_other_parameters(built, opened,
     inst.initialize(params=values, inputs=x)
     core = built["UAVARMController"].core_module
     law_mod, codegen_mod = sys.modules[f"{core}.control_law"], sys.modules[f"{core}.codegen"]
-    assert len(law_mod._LIBRARIES) == 0  # nothing traced in the FMU's core
+    # Nothing traced in the FMU's core: neither the law nor, for the input start values, the plant.
+    assert len(law_mod._LIBRARIES) == 0 and len(sys.modules[f"{core}.plant"]._LIBRARIES) == 0
+    assert len(sys.modules[f"{core}.fastdyn"]._LIBRARIES) == 0
     resources = str(Path(inst.unzip_dir).resolve() / "resources" / "kernels")
     (lib,) = [v for k, v in codegen_mod._BUNDLES.items() if k[:2] == (resources, "controller")]
     compiled = codegen_mod.find_compiler() is not None and codegen_mod.backend_choice() != "python"

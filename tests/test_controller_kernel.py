@@ -289,3 +289,17 @@ def test_controller_input_starts_need_no_plant_kernels():
     p = PlantParams()
     p.init.euler.psi, p.init.q1, p.arm.l2 = 0.4, 0.2, 0.3
     assert initial_outputs(p) == PlantModel(p).outputs()
+
+
+def test_steps_of_varying_size_follow_the_numpy_law():
+    """A master that changes its step every call: the states move exactly over each step."""
+    oracle, ctrl = NumpyController(_params(0)), Controller(_params(0))
+    rng = np.random.default_rng(13)
+    for k in range(30):
+        meas, ref = _random_case(rng, 0.2)
+        _close(_flat(ctrl.output(meas, ref)), _flat(oracle.output(meas, ref)), f"outputs at step {k}")
+        dt = float(rng.uniform(2e-4, 5e-3))
+        oracle.advance(meas, ref, dt)
+        ctrl.advance(meas, ref, dt)
+    _close(_flat_state(ctrl.get_state()), _flat_state(oracle.get_state()), "state")
+    assert len(ctrl._bound) <= 8 and len(ctrl._gain_vectors) <= 8

@@ -43,6 +43,8 @@ MODES = {0: "coordinated", 1: "paper", 2: "decoupled"}
 # The step the law's advanced state is computed for before the first step says otherwise [s]
 # (every scenario's communication step).
 DEFAULT_STEP = 1e-3
+# Gain vectors and bound kernels are kept for this many step sizes.
+STEP_CACHE = 8
 
 class ControllerError(ValueError):
     """An input the controller cannot act on (non-finite, or a singular reference)."""
@@ -402,12 +404,16 @@ class Controller:
     def _gains(self, dt: float) -> list:
         g = self._gain_vectors.get(dt)
         if g is None:
+            if len(self._gain_vectors) >= STEP_CACHE:
+                self._gain_vectors.clear()
             g = self._gain_vectors[dt] = gain_vector(self.params, self.mode, dt)
         return g
 
     def _law(self, dt: float):
         f = self._bound.get(dt)
         if f is None:
+            if len(self._bound) >= STEP_CACHE:  # a master that varies its step
+                self._bound.clear()
             f = self._bound[dt] = self._kernel.bind(self._gains(dt))
         return f
 

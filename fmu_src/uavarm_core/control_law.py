@@ -45,16 +45,15 @@ from .fastdyn import (
     mass_matrix_rec,
     tool_point_body_rec,
 )
-from .lyapunov import paper_lyapunov
-from .scalar import asin, atan2, clamp, cos, fmax, fmin, remainder, select, sin, sqrt, tan
+from .lyapunov import paper_lyapunov, thrust_attitude_reference
+from .lyapunov import rotation_euler as rot_to_euler
+from .scalar import atan2, clamp, cos, fmax, fmin, remainder, select, sin, sqrt, tan
 
 TWO_PI = 2.0 * math.pi
 # Below this norm a direction is left as it is instead of normalised.
 UNIT_EPS = 1e-12
 # so3_log switches to its small-angle and near-pi forms this close to 0 and pi [rad].
 LOG_EPS = 1e-6
-# Below this desired-force norm [N] the attitude reference of eq. (53) is level.
-FORCE_EPS = 1e-9
 
 # Names once: the layouts of the kernel's flat inputs and outputs.
 REF_FIELDS = ("p", "euler", "v", "euler_rate", "a", "euler_acc")
@@ -210,11 +209,6 @@ def euler_to_rot(e):
     Ry = [ct, 0.0, st, 0.0, 1.0, 0.0, -st, 0.0, ct]
     Rx = [1.0, 0.0, 0.0, 0.0, cf, -sf, 0.0, sf, cf]
     return _mm(_mm(Rz, Ry), Rx)
-
-
-def rot_to_euler(R):
-    """ZYX Euler angles ``[phi, theta, psi]`` of a flat 3x3 rotation, theta in [-pi/2, pi/2]."""
-    return [atan2(R[7], R[8]), -asin(clamp(R[6], -1.0, 1.0)), atan2(R[3], R[0])]
 
 
 def euler_rate_matrix(e):
@@ -400,17 +394,6 @@ def limit_tilt(F, tilt_max, lift_min):
     return [select(tilt, F[0] * k, F[0]), select(tilt, F[1] * k, F[1]), Fz], limited
 
 
-def attitude_reference(F_d, psi):
-    """Roll and pitch ``[phi_r, theta_r]`` that point the thrust axis along ``F_d`` (W) at yaw
-    ``psi`` (eq. 53, exact ZYX form); level when ``|F_d| < FORCE_EPS``."""
-    f = _norm(F_d)
-    none = f < FORCE_EPS
-    s, c = sin(psi), cos(psi)
-    phi = asin(clamp((F_d[0] * s - F_d[1] * c) / select(none, 1.0, f), -1.0, 1.0))
-    theta = atan2(F_d[0] * c + F_d[1] * s, F_d[2])
-    return [select(none, 0.0, phi), select(none, 0.0, theta)]
-
-
 def lyapunov_terms(m: _Model, ref, Theta_r, lam_p, lam_att):
     """The paper's ``[V1, V2, V3, V]`` (eqs. 30, 37, 41, 43) through :func:`.lyapunov.paper_lyapunov`,
     with the exact EE rate ``D_E xi`` and the law's own UAV attitude reference ``Theta_r``."""
@@ -546,8 +529,7 @@ def coordinated_step(K: ChainConstants, g, values):
     Q = known_forces(m, sp)
     u = torques(m, h, Q, f, a_rot)
     # V2 with this law's UAV attitude reference: the thrust along F_d, at the UAV's yaw.
-    psi = atan2(R[3], R[0])
-    V1, V2, V3, V = lyapunov_terms(m, ref, attitude_reference(F_d, psi) + [psi],
+    V1, V2, V3, V = lyapunov_terms(m, ref, thrust_attitude_reference(*F_d, atan2(R[3], R[0])),
                                    sp["paper.lam_p"], sp["paper.lam_att"])
 
     # States advanced over the step.

@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import math
 
-from .scalar import remainder, select
+from .scalar import asin, atan2, clamp, cos, select, sin, sqrt
+from .scalar import remainder
 
 _TWO_PI = 2.0 * math.pi
 
@@ -126,3 +127,31 @@ def sum_squares(x):
     for v in x[1:]:
         s = s + v * v
     return s
+
+
+# ---------------------------------------------------------------------------------------------
+# The UAV attitude references Theta_r of the kit's modes (for V2), on the same scalar API.
+# ---------------------------------------------------------------------------------------------
+
+def thrust_attitude_reference(F_x, F_y, F_z, psi):
+    """``(phi_r, theta_r, psi)``: the roll and pitch that point the thrust axis along the
+    desired force ``F`` (W, [N]) at the UAV yaw ``psi`` [rad] (exact ZYX).
+
+    Solves ``Rz(psi) Ry(theta_r) Rx(phi_r) e_z = F / |F|``. Below ``|F| = 1e-9 N`` there is no
+    direction to point at, and the reference is level.
+    """
+    f = sqrt(F_x * F_x + F_y * F_y + F_z * F_z)
+    small = f < 1e-9
+    f_safe = select(small, 1.0, f)  # both operands of a select are computed: keep them finite
+    s, c = sin(psi), cos(psi)
+    phi = asin(clamp((F_x * s - F_y * c) / f_safe, -1.0, 1.0))
+    theta = atan2(F_x * c + F_y * s, F_z)
+    return select(small, 0.0, phi), select(small, 0.0, theta), psi
+
+
+def rotation_euler(R):
+    """ZYX Euler angles ``(phi, theta, psi)`` [rad] of a row-major rotation (9 entries),
+    ``theta`` in [-pi/2, pi/2]: the attitude reference of a mode that commands a rotation."""
+    if len(R) != 9:
+        raise ValueError(f"R must be a row-major 3x3 rotation (9 entries), got {len(R)}")
+    return atan2(R[7], R[8]), -asin(clamp(R[6], -1.0, 1.0)), atan2(R[3], R[0])

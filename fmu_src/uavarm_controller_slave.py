@@ -68,6 +68,8 @@ class UAVARMController(boot.CoreSlave):
         law_names = tuple(fmi.U_NAMES) + tuple(_DIAGNOSTIC_NAMES[k] for k in core.control_law.DIAGNOSTICS)
         self._out_at = {name: k for k, name in enumerate(out_names)}
         self._from_law = tuple(law_names.index(name) for name in out_names)  # spec order <- law order
+        # When the spec lists the law's outputs in the law's order, a slice does the reordering.
+        self._law_prefix = len(out_names) if self._from_law == tuple(range(len(out_names))) else None
 
     def _build_controller(self, report=False):
         values = self.param_values()
@@ -138,7 +140,8 @@ class UAVARMController(boot.CoreSlave):
         except Exception as exc:  # ControllerError, or a law that is not available
             self._warning(f"controller at {when}: {type(exc).__name__}: {exc}; outputs held at their last valid values")
             return self._held(ctrl)
-        self._last_valid = [y[k] for k in self._from_law]
+        n = self._law_prefix
+        self._last_valid = y[:n] if n is not None else [y[k] for k in self._from_law]
         return self._last_valid
 
     def _output_values(self):

@@ -905,7 +905,9 @@ def _bind_c(cfn, src: KernelSource, consts: dict):
     for aname, size in src.inputs:
         ns[f"_b_{aname}"] = (ctypes.c_double * max(size, 1))()
         if size:
-            lines.append(f"    _b_{aname}[:] = {aname}" if size > 1 else f"    _b_{aname}[0], = {aname}")
+            # struct's pack_into fills the buffer about twice as fast as a ctypes slice assignment.
+            ns[f"_p_{aname}"] = struct.Struct(f"={size}d").pack_into
+            lines.append(f"    _p_{aname}(_b_{aname}, 0, *{aname})")
         call.append(f"_b_{aname}")
     for aname, size in src.constants:
         buf = (ctypes.c_double * max(size, 1))()
@@ -913,6 +915,8 @@ def _bind_c(cfn, src: KernelSource, consts: dict):
         ns[f"_k_{aname}"] = buf
         call.append(f"_k_{aname}")
     ns["_out"] = (ctypes.c_double * max(src.n_out, 1))()
+    # A double view of the output buffer: tolist() reads it faster than a ctypes slice.
+    ns["_out_list"] = memoryview(ns["_out"]).cast("B").cast("d")[:src.n_out].tolist
     call.append("_out")
     lines.append(f"    _fn({', '.join(call)})")
     if src.ret == "scalar":
@@ -920,7 +924,7 @@ def _bind_c(cfn, src: KernelSource, consts: dict):
     elif src.ret == "pack":
         lines.append("    return bytes(_out)")
     else:
-        lines.append(f"    return _out[:{src.n_out}]")
+        lines.append("    return _out_list()")
     exec("\n".join(lines) + "\n", ns)
     return ns[src.name]
 

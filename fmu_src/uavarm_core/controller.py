@@ -240,6 +240,8 @@ class Controller:
         self._fields = _input_fields(self.n)
         self._n_in = self._fields[-1][1] + self._fields[-1][2]
         self._pack = struct.Struct(f"{self._n_in}d").pack
+        self._theta_at = self._fields[7][1] + 1  # ref.euler.theta
+        self._theta_max = math.pi / 2 - params.limits.euler_margin
         self._n_u = 4 + self.n
         self._dt = DEFAULT_STEP
         self._gain_vectors: dict[float, list] = {}  # gain_vector() for each step size
@@ -312,9 +314,9 @@ class Controller:
         qn = math.sqrt(w * w + qx * qx + qy * qy + qz * qz)
         if qn != 0.0 and not 0.5 < qn < 1.5:
             raise ControllerError(f"input quat {list(x[3:7])} is not a unit quaternion")
-        margin = self.params.limits.euler_margin
-        theta = x[self._fields[7][1] + 1]
-        if abs(theta) > math.pi / 2 - margin:
+        theta = x[self._theta_at]
+        if abs(theta) > self._theta_max:
+            margin = self.params.limits.euler_margin
             raise ControllerError(
                 f"reference EE pitch ref.euler.theta = {math.degrees(theta):.2f} deg is within "
                 f"{math.degrees(margin):.1f} deg of the ZYX Euler singularity at +-90 deg"
@@ -354,7 +356,7 @@ class Controller:
         if last is not None and last[0] == key:
             return last[1]
         self._check(x)
-        if not any(x[3:7]):
+        if not (x[3] or x[4] or x[5] or x[6]):
             y = [self.m_tot * self.params.g] + [0.0] * (self._n_u - 1 + len(law.DIAGNOSTICS))
             self._last = (key, y, None, None)
             return y

@@ -1,8 +1,8 @@
 """Speed of the controller in one run, in microseconds and in aba units.
 
 Prints (asserts nothing), each figure beside its ratio to Pinocchio's ``aba`` on the default
-arm, timed in the same process just before the row (the machine's load changes from row to
-row):
+arm timed in the same process: each row alternates rounds of ``aba`` and of the figure and
+divides the best of each (the machine's load changes between rows and within them):
 
 1. the control step on the core (``Controller.output_values`` + ``advance_values``, new
    inputs every call) for each law and backend;
@@ -39,18 +39,35 @@ def best_us(fn, number: int, repeat: int = 5) -> float:
     return min(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e6
 
 
-def aba_us() -> float:
-    import pinocchio as pin
-    from oracle import pin_config, pinocchio_model
+def row(what: str, fn, number: int, rounds: int = 5) -> None:
+    """``fn``'s best time and aba's, each the best of ``rounds`` alternating rounds (the
+    machine's load changes between rows and within them)."""
+    us, aba = [], []
+    for _ in range(rounds):
+        aba.append(aba_us())
+        us.append(best_us(fn, number, 3))
+    line(what, min(us), min(aba))
 
-    chain = arm_chain(ModelParams())
-    model = pinocchio_model(chain)
-    data = model.createData()
-    rng = np.random.default_rng(1)
-    R = euler_to_rot(rng.normal(scale=0.3, size=3))
-    q, xi, tau = rng.normal(size=2), rng.normal(size=8), rng.normal(size=8)
-    qp = pin_config(np.zeros(3), R, q)
-    return best_us(lambda: pin.aba(model, data, qp, xi, tau), 5000)
+
+_aba_call = None
+
+
+def aba_us() -> float:
+    """Pinocchio's ``aba`` on the default arm [us], best of 5 x 5000 calls."""
+    global _aba_call
+    if _aba_call is None:
+        import pinocchio as pin
+        from oracle import pin_config, pinocchio_model
+
+        chain = arm_chain(ModelParams())
+        model = pinocchio_model(chain)
+        data = model.createData()
+        rng = np.random.default_rng(1)
+        R = euler_to_rot(rng.normal(scale=0.3, size=3))
+        q, xi, tau = rng.normal(size=2), rng.normal(size=8), rng.normal(size=8)
+        qp = pin_config(np.zeros(3), R, q)
+        _aba_call = lambda: pin.aba(model, data, qp, xi, tau)  # noqa: E731
+    return best_us(_aba_call, 5000)
 
 
 def hover_inputs() -> list:
@@ -81,21 +98,22 @@ def bench_core() -> None:
                 ctrl.output_values(x)
                 ctrl.advance_values(x, 1e-3)
 
-            n = 2000 if backend == "c" else 200
-            aba = aba_us()
-            line(f"{name}, {ctrl.backend}", best_us(step, n, 3), aba)
+            row(f"{name}, {ctrl.backend}", step, 2000 if backend == "c" else 200,
+                5 if backend != "reference" else 1)
 
 
 def bench_loop(t_end: float) -> None:
     run_loop(LoopConfig(scenario="circle", t_end=0.01))  # kernels traced and loaded
-    aba = aba_us()
-    t0 = time.perf_counter()
-    res = run_loop(LoopConfig(scenario="circle", t_end=t_end))
-    wall = time.perf_counter() - t0
-    assert res["error"] is None
     steps = round(t_end / 1e-3)
-    print(f"core loop, circle, {t_end:g} s at 1 ms (plant + reference + controller):")
-    line("per step", wall / steps * 1e6, aba)
+    walls, abas = [], []
+    for _ in range(3):
+        abas.append(aba_us())
+        t0 = time.perf_counter()
+        res = run_loop(LoopConfig(scenario="circle", t_end=t_end))
+        walls.append(time.perf_counter() - t0)
+        assert res["error"] is None
+    print(f"core loop, circle, {t_end:g} s at 1 ms (plant + reference + controller), best of 3:")
+    line("per step", min(walls) / steps * 1e6, min(abas))
 
 
 def bench_fmu() -> None:
@@ -138,9 +156,8 @@ def bench_fmu() -> None:
             fmu.fmi2DoStep(c, k[0] * 1e-3, 1e-3, 1)
 
         print("controller FMU through FMPy:")
-        aba = aba_us()
-        line(f"set {len(in_names)} inputs + get u + doStep", best_us(step, 1000, 3), aba)
-        line("instantiate to exitInitializationMode (first in process)", t_init * 1e6, aba)
+        row(f"set {len(in_names)} inputs + get u + doStep", step, 1000)
+        line("instantiate to exitInitializationMode (first in process)", t_init * 1e6, aba_us())
         fmu.terminate()
         fmu.freeInstance()
 

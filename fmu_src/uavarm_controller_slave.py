@@ -10,16 +10,45 @@ Inputs the controller cannot act on (non-finite, or an EE reference too close to
 singularity) never make a getter fail or return NaN: the outputs keep their last valid values
 (the hover command of the model copy before any) and a warning is logged; ``do_step`` then
 returns False (fmi2Discard) naming the input, with the state unchanged.
+
+The coordinated and decoupled laws run as one generated kernel call per step
+(``uavarm_core.control_law``). A built FMU ships the kernels in ``resources/kernels/``
+(compiled for linux64, with their Python as the fallback), so that instantiation neither traces
+nor compiles; a parameter set of another model structure (a zero of the defaults made nonzero)
+makes the controller trace its law again, with a warning in the log. From the source tree (no
+``kernels`` folder) the law is traced once per process.
 """
 import copy
+import math
+from pathlib import Path
 
 import uavarm_boot
 
 if getattr(uavarm_boot, "BOOT_API", 0) < 2:
     raise ImportError(f"uavarm_boot at {uavarm_boot.__file__} is too old (BOOT_API < 2)")
 boot = uavarm_boot.load_bundled(__file__, "uavarm_boot")  # this FMU's own copy
-core = boot.load_bundled(__file__, "uavarm_core", submodules=("fmi_support", "closed_loop", "controller"))
+core = boot.load_bundled(__file__, "uavarm_core", submodules=("codegen", "fmi_support", "controller", "control_law"))
 fmi = core.fmi_support
+
+KERNEL_FOLDER = "kernels"
+KERNEL_BUNDLE = "controller"
+# The law's flat outputs (u, then control_law.DIAGNOSTICS) under their FMU names.
+_DIAGNOSTIC_NAMES = {"V": "lyapunov.V", "err_pos": "err.pos", "err_att": "err.att",
+                     "V1": "lyapunov.V1", "V2": "lyapunov.V2", "V3": "lyapunov.V3"}
+
+
+def shipped_kernels(resources):
+    """``(library, note)``: the control kernels shipped in the instance's ``resources`` folder
+    (None without them) and why they cannot be used."""
+    # The instance's own resources, not this module's folder: the module is imported once per
+    # process, and the first instance's extracted folder goes when that instance is freed.
+    folder = Path(resources or Path(__file__).resolve().parent) / KERNEL_FOLDER
+    if not (folder / f"{KERNEL_BUNDLE}.json").is_file():
+        return None, ""
+    try:
+        return core.codegen.load_bundle(folder, KERNEL_BUNDLE), ""
+    except core.codegen.CodegenError as exc:
+        return None, f"the shipped controller kernels cannot be used ({exc}); traced again"
 
 
 class UAVARMController(boot.CoreSlave):
@@ -31,13 +60,27 @@ class UAVARMController(boot.CoreSlave):
         self._ctrl = None          # Controller once initialized
         self._ctrl_params = None   # the parameter values it was built with
         self._provisional = None   # (values, Controller or None) for initialization mode
-        self._y = None             # outputs for the current inputs and state
-        self._last_valid = None    # the last outputs the law produced
+        self._y = None             # output values (spec order) for the current inputs and state
+        self._last_valid = None    # the last outputs the law produced (spec order)
         self._t = 0.0              # current communication point
+        self._x = None             # the law's flat inputs: the input variables in spec order
+        out_names = self._spec.names("output")
+        law_names = tuple(fmi.U_NAMES) + tuple(_DIAGNOSTIC_NAMES[k] for k in core.control_law.DIAGNOSTICS)
+        self._out_at = {name: k for k, name in enumerate(out_names)}
+        self._from_law = tuple(law_names.index(name) for name in out_names)  # spec order <- law order
+        # When the spec lists the law's outputs in the law's order, a slice does the reordering.
+        self._law_prefix = len(out_names) if self._from_law == tuple(range(len(out_names))) else None
 
-    def _build_controller(self):
+    def _build_controller(self, report=False):
         values = self.param_values()
-        return core.controller.Controller(copy.deepcopy(self.params)), values
+        kernels, note = shipped_kernels(self.resources)
+        ctrl = core.controller.Controller(copy.deepcopy(self.params), kernels=kernels)
+        if report:
+            if ctrl.kernel_note:
+                note = f"the shipped controller kernels do not fit these parameters ({ctrl.kernel_note}); traced again"
+            if note:
+                self._warning(note)
+        return ctrl, values
 
     def _controller_now(self):
         """The controller that answers the getters: a provisional one before initialization."""
@@ -50,55 +93,68 @@ class UAVARMController(boot.CoreSlave):
                 self._provisional = (None, None)
         return self._provisional[0]
 
-    def _meas_ref(self):
-        return (core.closed_loop.measurement_from_outputs(self._inputs),
-                fmi.reference_from_inputs(self._inputs))
+    def _flat_inputs(self):
+        # Built once per input change: the outputs and the step use the same list.
+        if self._x is None:
+            inputs = self._inputs
+            self._x = [inputs[name] for name in self._input_names]
+        return self._x
 
     # -- hooks -------------------------------------------------------------------------------
 
     def _invalidate(self):
         self._y = None
+        self._x = None
         if not self._initialized:
             self._provisional = None
 
     def _initialize(self):
         self._t = self._t0
-        self._ctrl, self._ctrl_params = self._build_controller()
+        self._ctrl, self._ctrl_params = self._build_controller(report=True)
         self._provisional = None
         self._y = None
         # Compute the outputs now: a mode that cannot run or a singular reference is then
         # reported at initialization already.
-        self._outputs()
+        self._output_values()
 
-    def _outputs(self):
-        if self._y is not None:
-            return self._y
+    def _held(self, ctrl):
+        if self._last_valid is not None:
+            return self._last_valid
+        fallback = fmi.controller_fallback_outputs(ctrl)
+        return [fallback[name] for name in self._out_at]
+
+    def _compute_outputs(self):
+        """The output values (spec order) for the current inputs and state."""
         ctrl = self._controller_now()
-        held = self._last_valid or fmi.controller_fallback_outputs(ctrl)
         if ctrl is None:
-            self._y = held
-            return held
+            return self._held(ctrl)
         when = f"t = {boot.fmt_time(self._t)} s"
-        bad = self.non_finite_input()
-        if bad is not None:
-            self._warning(f"input {bad} = {self._inputs[bad]!r} at {when}: outputs held at their last valid values")
-            self._y = held
-            return held
+        x = self._flat_inputs()
+        if not math.isfinite(sum(x)):
+            bad = self.non_finite_input()
+            if bad is not None:
+                self._warning(f"input {bad} = {self._inputs[bad]!r} at {when}: outputs held at their last valid values")
+                return self._held(ctrl)
         try:
-            out = ctrl.output(*self._meas_ref())
+            y = ctrl.output_values(x)
         except Exception as exc:  # ControllerError, or a law that is not available
             self._warning(f"controller at {when}: {type(exc).__name__}: {exc}; outputs held at their last valid values")
-            self._y = held
-            return held
-        self._y = self._last_valid = fmi.controller_outputs(out)
+            return self._held(ctrl)
+        n = self._law_prefix
+        self._last_valid = y[:n] if n is not None else [y[k] for k in self._from_law]
+        return self._last_valid
+
+    def _output_values(self):
+        if self._y is None:
+            self._y = self._compute_outputs()
         return self._y
 
     def _output(self, name):
-        return self._outputs()[name]
+        return self._output_values()[self._out_at[name]]
 
     def _step(self, t, h):
         try:
-            self._ctrl.advance(*self._meas_ref(), h)
+            self._ctrl.advance_values(self._flat_inputs(), h)
         except Exception as exc:  # ControllerError, or a law that is not available
             why = str(exc) if isinstance(exc, core.controller.ControllerError) else f"{type(exc).__name__}: {exc}"
             self._error(f"step at t = {boot.fmt_time(t)} s refused: {why}; state unchanged")
@@ -116,9 +172,10 @@ class UAVARMController(boot.CoreSlave):
 
     def _restore(self, state):
         self._t = float(state["t"])
-        self._last_valid = state["last_valid"]
+        self._last_valid = None if state["last_valid"] is None else [float(v) for v in state["last_valid"]]
         self._provisional = None
         self._y = None
+        self._x = None
         if state["controller"] is None:
             self._ctrl, self._ctrl_params = None, None
             return

@@ -188,6 +188,8 @@ class NumpyController:
         self.tilt_filter = CommandFilter(c.tilt_filter, 3)
         self.offset_corr = LowPass(c.offset_tau, 3)
         self.pose_filter = CommandFilter(params.decoupled.ref_filter, 4)
+        self._filters = (self.offset_filter, self.offset_filter1, self.tilt_filter, self.offset_corr,
+                         self.pose_filter)
         self.integral = [0.0, 0.0, 0.0]
         self._D_lin = np.diag([params.drag.lin.x, params.drag.lin.y, params.drag.lin.z])
         self._last = None
@@ -263,12 +265,18 @@ class NumpyController:
             self._last_key = self._key(meas, ref)
             return ControlOutput(u, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         mode = self.params.mode
-        if mode == 0:
-            out, memo = self._coordinated(meas, ref)
-        elif mode == 1:
+        if mode == 1:
             raise ControllerError("the paper law has no numpy oracle here")
-        else:
-            out, memo = self._decoupled(meas, ref)
+        unstarted = [f for f in self._filters if not f.ready]
+        try:
+            out, memo = self._coordinated(meas, ref) if mode == 0 else self._decoupled(meas, ref)
+        finally:
+            # A filter started by this output starts for good only with advance(): the inputs
+            # a host reads the outputs with first are not the ones it steps with.
+            started = [f for f in unstarted if f.ready]
+            for f in started:
+                f.ready = False
+        memo = {**memo, "started": started}
         if not np.all(np.isfinite(out.u)):
             raise ControllerError(f"control law produced a non-finite input {out.u.tolist()}")
         self._last = memo
@@ -287,6 +295,8 @@ class NumpyController:
             self.output(meas, ref)
         memo = self._last
         self._last = None
+        for f in memo.get("started", ()):
+            f.ready = True
         if "offset_u" in memo:
             self.offset_filter.advance(memo["offset_u"], dt)
             self.offset_filter1.advance(memo["offset1_u"], dt)

@@ -94,13 +94,16 @@ def test_float_law_follows_the_numpy_law_step_by_step(mode):
 
 @pytest.mark.parametrize("mode", MODES)
 def test_first_call_reset_and_zero_quaternion_as_the_numpy_law(mode):
-    """The filters start on the command of the first output (not of the first step), and an
-    all-zero quaternion commands hover and holds every state."""
+    """Outputs read before the first step leave the state alone (the filters start on the
+    command of the first step, as the numpy law), and an all-zero quaternion commands hover
+    and holds every state."""
     rng = np.random.default_rng(3)
     oracle, ctrl = NumpyController(_params(MODES[mode])), Controller(_params(MODES[mode]))
     (m1, r1), (m2, r2), (m3, r3) = (_random_case(rng, 0.2) for _ in range(3))
+    start = ctrl.get_state()
     for m, r in ((m1, r1), (m2, r2)):
         _close(_flat(ctrl.output(m, r)), _flat(oracle.output(m, r)), "output before any step")
+    assert ctrl.get_state() == start
     oracle.advance(m3, r3, 1e-3)
     ctrl.advance(m3, r3, 1e-3)
     _close(_flat_state(ctrl.get_state()), _flat_state(oracle.get_state()), "state after the first step")

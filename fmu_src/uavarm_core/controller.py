@@ -330,8 +330,8 @@ class Controller:
         """:meth:`output` on the flat inputs ``x``: ``u (4 + n)``, then ``control_law.DIAGNOSTICS``
         (``V, err_pos, err_att, V1, V2, V3``).
 
-        The first call after a reset (or a state restore) also settles the filters that have
-        not started yet on the current command, as the law's first-call reset does.
+        The state is unchanged: filters that have not started yet are settled on the current
+        command for this answer only, and start for good with the inputs of :meth:`advance_values`.
         """
         if len(x) != self._n_in:
             raise ControllerError(f"{len(x)} controller inputs, expected {self._n_in}")
@@ -353,8 +353,9 @@ class Controller:
             res = self._law(self._dt)(x + self._state())
             k, S = self._n_u + len(law.DIAGNOSTICS), self._n_state
             y = res[:k]
-            # Latch the first-call reset of the filters (a no-op for the ones already running).
-            self._set_law_state(res[k:k + S])
+            # The kernel settles the filters that have not started on this call's command, but
+            # that start is kept only by advance_values: the inputs a host reads the outputs
+            # with first (an FMU's start values at initialization) are not the ones it steps with.
             nxt = res[k + S:]
         if not math.isfinite(sum(y[:self._n_u])):
             raise ControllerError(f"control law produced a non-finite input {y[:self._n_u]}")

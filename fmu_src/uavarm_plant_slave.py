@@ -23,9 +23,11 @@ if getattr(uavarm_boot, "BOOT_API", 0) < 2:
     raise ImportError(f"uavarm_boot at {uavarm_boot.__file__} is too old (BOOT_API < 2)")
 boot = uavarm_boot.load_bundled(__file__, "uavarm_boot")  # this FMU's own copy
 core = boot.load_bundled(__file__, "uavarm_core", submodules=("codegen", "fmi_support", "params", "plant"))
+
 fmi = core.fmi_support
 
 KERNEL_BUNDLE = "plant"
+_NAN = float("nan")
 
 
 def shipped_kernels(resources):

@@ -150,13 +150,20 @@ def test_controller_runs_the_shipped_kernels_for_other_parameters(built, opened,
     x = {n: float(y[n]) for n in CONTROLLER_INPUTS if n in y}
     x.update({n: 0.0 for n in CONTROLLER_INPUTS if n not in y})
     x.update({"ref.p.x": 0.05, "ref.p.z": 0.6, "ref.euler.psi": 0.1, "ref.v.x": 0.1, "ref.a.y": 0.2})
+    core = built["UAVARMController"].core_module
+
+    def traced():
+        # Libraries traced so far in the FMU's core (shared by every instance of this build in
+        # the process, so an earlier test may have traced some: count what this one adds).
+        return [len(getattr(sys.modules.get(f"{core}.{m}"), "_LIBRARIES", ()))
+                for m in ("control_law", "plant", "fastdyn")]
+
+    before = traced()
     inst = opened(built["UAVARMController"], "kernels")
     inst.initialize(params=values, inputs=x)
-    core = built["UAVARMController"].core_module
-    law_mod, codegen_mod = sys.modules[f"{core}.control_law"], sys.modules[f"{core}.codegen"]
+    codegen_mod = sys.modules[f"{core}.codegen"]
     # Nothing traced in the FMU's core: neither the law nor, for the input start values, the plant.
-    assert len(law_mod._LIBRARIES) == 0 and len(sys.modules[f"{core}.plant"]._LIBRARIES) == 0
-    assert len(sys.modules[f"{core}.fastdyn"]._LIBRARIES) == 0
+    assert traced() == before
     resources = str(Path(inst.unzip_dir).resolve() / "resources" / "kernels")
     (lib,) = [v for k, v in codegen_mod._BUNDLES.items() if k[:2] == (resources, "controller")]
     compiled = codegen_mod.find_compiler() is not None and codegen_mod.backend_choice() != "python"
@@ -183,11 +190,14 @@ def test_plant_runs_the_shipped_kernels_for_other_parameters(built, opened):
     from uavarm_core.paramtools import set_param
 
     values = {"payload.m": 0.2, "arm.l1": 0.2, "arm.c1": 0.1, "body.m": 1.7, "drag.lin.z": 0.0}
+    core = built["UAVARMPlant"].core_module
+    # Traced libraries are shared by every instance of this build in the process: count what
+    # this instance adds (nothing).
+    before = len(getattr(sys.modules.get(f"{core}.plant"), "_LIBRARIES", ()))
     inst = opened(built["UAVARMPlant"], "kernels")
     inst.initialize(params=values)
-    core = built["UAVARMPlant"].core_module
     plant_mod, codegen_mod = sys.modules[f"{core}.plant"], sys.modules[f"{core}.codegen"]
-    assert len(plant_mod._LIBRARIES) == 0  # nothing traced in the FMU's core
+    assert len(plant_mod._LIBRARIES) == before  # nothing traced in the FMU's core
     kernels = (Path(inst.unzip_dir) / "resources" / "kernels").resolve()
     lib = codegen_mod._BUNDLES[(str(kernels), "plant", codegen_mod.backend_choice())]  # this instance's
     compiled = codegen_mod.find_compiler() is not None and codegen_mod.backend_choice() != "python"

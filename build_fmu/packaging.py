@@ -329,7 +329,7 @@ def bytecode_resources(fmu_path: PathLike, renames: Optional[Mapping[str, str]] 
         The FMU whose ``resources/**/*.py`` are compiled.
     renames : mapping of str to str, optional
         Source paths relative to ``resources/`` that :func:`patch_fmu` renames
-        (``{"slave.py": "slave__id.py"}``): their bytecode is named after the new name.
+        (``{"uavarm_plant_slave.py": "uavarm_plant_slave__<build id>.py"}``): their bytecode is named after the new name.
     extra_sources : mapping of str to bytes, optional
         Sources that :func:`patch_fmu` will add (paths relative to ``resources/``).
 

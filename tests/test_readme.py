@@ -38,6 +38,7 @@ SKIP_DIRS = {".git", ".venv", "dist", "build", "results", "__pycache__", ".pytes
 NOT_OURS = {"uavarm_core/_build_id.py": "written into each FMU by build_fmu",
             "_build_id.py": "written into each FMU by build_fmu",
             "Python.h": "CPython's C API", "site.py": "CPython's site module",
+            "math.h": "the C standard library's header",
             "fmi2TypesPlatform.h": "FMI 2.0 standard headers", "fmi2FunctionTypes.h": "FMI 2.0 standard headers",
             "container/container.c": "fmu-manipulation-toolbox's container source"}
 

@@ -170,9 +170,16 @@ class CoreSlave(Fmi2Slave):
     """An FMU that adapts one object of the core: variables from an ``FmuSpec``, parameters in
     a parameter dataclass, inputs in a dict, and FMI calls that never raise.
 
-    Subclasses implement the hooks ``_initialize``, ``_step``, ``_output``, ``_capture``,
-    ``_restore`` and ``_invalidate``; the FMI methods of this class call them inside
-    ``try``/``except``.
+    Subclasses implement the hooks ``_initialize``, ``_step``, ``_output_values``,
+    ``_capture``, ``_restore`` and ``_invalidate``; the FMI methods of this class call them
+    inside ``try``/``except``.
+
+    Getters and setters are batched: tables from value reference to position, built once,
+    let ``get_real`` answer a call that reads only outputs from the one vector
+    ``_output_values()`` (computed once per state by the slave) and ``set_real`` write a call
+    that sets only inputs in one pass with at most one ``_invalidate``. Any other call (a
+    parameter, a bad value reference, a wrong type) goes variable by variable, so that one bad
+    value reference is logged alone and does not hide the others.
 
     Parameters
     ----------
@@ -203,8 +210,20 @@ class CoreSlave(Fmi2Slave):
         self._failure = None      # message once the instance cannot step any more
         self._initialized = False  # True after exit_initialization_mode
         self._t0 = 0.0
+        self._output_names = spec.names("output")
         for v in spec.variables:
             self._register(v)
+        # value reference -> position in _output_values() / name in _inputs, for the batched
+        # paths; registration order is the spec's order, so the position is the spec's too.
+        self._real_output_index = {}
+        self._real_input_name = {}
+        for vr, var in self.vars.items():
+            if not isinstance(var, Real):
+                continue
+            if var.name in self._inputs:
+                self._real_input_name[vr] = var.name
+            elif var.causality == Fmi2Causality.output:
+                self._real_output_index[vr] = self._output_names.index(var.name)
         self.log(f"{spec.model_name} {KIT_VERSION}: core {core.__name__} from {list(core.__path__)[0]}",
                  Fmi2Status.ok)
 
@@ -219,7 +238,8 @@ class CoreSlave(Fmi2Slave):
             setter = lambda x, n=v.name: self._set_input(n, x)  # noqa: E731
             variability = None
         else:
-            getter = lambda n=v.name: self._output(n)  # noqa: E731
+            index = self._output_names.index(v.name)
+            getter = lambda i=index: self._output_values()[i]  # noqa: E731
             setter = lambda x, n=v.name: self._error(f"{n} is an output; it cannot be set")  # noqa: E731
             variability = None
         var = _TYPES[v.kind](v.name, causality=causality, description=v.description,
@@ -284,8 +304,13 @@ class CoreSlave(Fmi2Slave):
         """Advance from ``t`` by ``h`` with finite inputs; return False (after logging) to refuse."""
         raise NotImplementedError
 
-    def _output(self, name):
-        """The value of output ``name`` now (must not raise)."""
+    def _output_values(self):
+        """Every output's value now, as floats in the spec's order of outputs (must not raise).
+
+        Called by every read of an output: a slave computes the list once per state (per
+        communication point, or per input change for direct feedthrough) and returns the
+        cached list until ``_invalidate`` or a step. The caller does not modify it.
+        """
         raise NotImplementedError
 
     def _capture(self):
@@ -342,7 +367,9 @@ class CoreSlave(Fmi2Slave):
     def terminate(self):
         pass
 
-    # Getters and setters: per variable, so that one bad value reference does not hide the others.
+    # Getters and setters. The per-variable paths below serve every call that the batched
+    # get_real / set_real cannot take whole, so that one bad value reference does not hide
+    # the others.
 
     def _get(self, vrs, kind, convert, fallback):
         values = []
@@ -368,7 +395,18 @@ class CoreSlave(Fmi2Slave):
                 self._internal(f"set {kind.__name__} vr={vr} to {value!r}", exc)
 
     def get_real(self, vrs):
-        return self._get(vrs, Real, float, _NAN)
+        try:
+            index = self._real_output_index
+            positions = [index[vr] for vr in vrs]
+        except (KeyError, TypeError):  # not only outputs: variable by variable
+            return self._get(vrs, Real, float, _NAN)
+        if not positions:
+            return []
+        try:
+            y = self._output_values()
+            return [y[i] for i in positions]
+        except Exception:  # the per-variable path logs each failing reference
+            return self._get(vrs, Real, float, _NAN)
 
     def get_integer(self, vrs):
         return self._get(vrs, Integer, int, 0)
@@ -381,7 +419,37 @@ class CoreSlave(Fmi2Slave):
         return [False for _ in vrs]
 
     def set_real(self, vrs, values):
-        self._set(vrs, values, Real)
+        try:
+            names = self._real_input_name
+            targets = [names[vr] for vr in vrs]
+        except (KeyError, TypeError):  # not only inputs: variable by variable
+            self._set(vrs, values, Real)
+            return
+        inputs = self._inputs
+        changed = False
+        try:
+            for name, value in zip(targets, values):
+                value = float(value)
+                old = inputs[name]
+                # Outputs are cached on the inputs: any change of the bits (even 0.0 -> -0.0) counts.
+                if not (value == old and math.copysign(1.0, value) == math.copysign(1.0, old)):
+                    inputs[name] = value
+                    changed = True
+        except Exception:
+            # A value that is no number: redo the call variable by variable, which logs it and
+            # sets the others (those already written compare equal and change nothing).
+            if changed:
+                self._invalidate_after_set()
+            self._set(vrs, values, Real)
+            return
+        if changed:
+            self._invalidate_after_set()
+
+    def _invalidate_after_set(self):
+        try:
+            self._invalidate()
+        except Exception as exc:
+            self._internal("set Real (invalidating the outputs)", exc)
 
     def set_integer(self, vrs, values):
         self._set(vrs, values, Integer)

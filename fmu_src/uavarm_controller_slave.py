@@ -31,8 +31,8 @@ class UAVARMController(boot.CoreSlave):
         self._ctrl = None          # Controller once initialized
         self._ctrl_params = None   # the parameter values it was built with
         self._provisional = None   # (values, Controller or None) for initialization mode
-        self._y = None             # outputs for the current inputs and state
-        self._last_valid = None    # the last outputs the law produced
+        self._y = None             # output values (spec order) for the current inputs and state
+        self._last_valid = None    # the last outputs the law produced, {name: value}
         self._t = 0.0              # current communication point
 
     def _build_controller(self):
@@ -68,33 +68,32 @@ class UAVARMController(boot.CoreSlave):
         self._y = None
         # Compute the outputs now: a mode that cannot run or a singular reference is then
         # reported at initialization already.
-        self._outputs()
+        self._output_values()
 
     def _outputs(self):
-        if self._y is not None:
-            return self._y
+        """``{name: value}`` of the outputs for the current inputs and state (uncached)."""
         ctrl = self._controller_now()
         held = self._last_valid or fmi.controller_fallback_outputs(ctrl)
         if ctrl is None:
-            self._y = held
             return held
         when = f"t = {boot.fmt_time(self._t)} s"
         bad = self.non_finite_input()
         if bad is not None:
             self._warning(f"input {bad} = {self._inputs[bad]!r} at {when}: outputs held at their last valid values")
-            self._y = held
             return held
         try:
             out = ctrl.output(*self._meas_ref())
         except Exception as exc:  # ControllerError, or a law that is not available
             self._warning(f"controller at {when}: {type(exc).__name__}: {exc}; outputs held at their last valid values")
-            self._y = held
             return held
-        self._y = self._last_valid = fmi.controller_outputs(out)
-        return self._y
+        self._last_valid = fmi.controller_outputs(out)
+        return self._last_valid
 
-    def _output(self, name):
-        return self._outputs()[name]
+    def _output_values(self):
+        if self._y is None:
+            y = self._outputs()
+            self._y = [float(y[n]) for n in self._output_names]
+        return self._y
 
     def _step(self, t, h):
         try:

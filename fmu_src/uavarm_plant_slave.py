@@ -28,7 +28,7 @@ class UAVARMPlant(boot.CoreSlave):
         super().__init__(spec=fmi.plant_spec(), params_factory=core.params.PlantParams, core=core, **kwargs)
         self._model = None         # PlantModel once initialized
         self._model_params = None  # the parameter values it was built with
-        self._y = None             # outputs at the current communication point
+        self._y = None             # output values (spec order) at the current communication point
 
     def _build_model(self):
         values = self.param_values()
@@ -42,22 +42,26 @@ class UAVARMPlant(boot.CoreSlave):
         if not self._initialized:
             self._y = None  # parameters changed: initial outputs to recompute
 
+    def _vector(self, model):
+        y = model.outputs()
+        return [float(y[n]) for n in self._output_names]
+
     def _initialize(self):
         self._model, self._model_params = self._build_model()
-        self._y = self._model.outputs()
+        self._y = self._vector(self._model)
 
-    def _output(self, name):
+    def _output_values(self):
         if self._y is None:
             if self._model is not None:
-                self._y = self._model.outputs()
+                self._y = self._vector(self._model)
             else:
                 # Initialization mode (or a failed instance): the initial outputs of the current
                 # parameters, NaN if no model can be built from them.
                 try:
-                    self._y = self._build_model()[0].outputs()
+                    self._y = self._vector(self._build_model()[0])
                 except Exception:
-                    self._y = {n: _NAN for n in self._spec.names("output")}
-        return self._y[name]
+                    self._y = [_NAN] * len(self._output_names)
+        return self._y
 
     def _step(self, t, h):
         u, wind, f_ext = fmi.plant_step_inputs(self._inputs)
@@ -79,4 +83,4 @@ class UAVARMPlant(boot.CoreSlave):
         if self._model is None or self._model_params != self.param_values():
             self._model, self._model_params = self._build_model()
         self._model.set_state(state["plant"])
-        self._y = self._model.outputs()
+        self._y = self._vector(self._model)

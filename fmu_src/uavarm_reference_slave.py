@@ -33,7 +33,7 @@ class UAVARMReference(boot.CoreSlave):
         self._gen = None          # ReferenceGenerator once initialized
         self._gen_params = None   # the parameter values it was built with
         self._t = 0.0             # current communication point
-        self._y = None            # {name: value} at self._t
+        self._y = None            # output values (spec order) at self._t
 
     def _waypoint_base_dir(self, filename):
         """Folder that a relative ``waypoints.file`` is taken relative to (None: the cwd)."""
@@ -58,7 +58,8 @@ class UAVARMReference(boot.CoreSlave):
         return gen, values
 
     def _sample(self, gen, t):
-        return dict(zip(core.reference.REF_OUTPUTS, (float(v) for v in gen.sample_vector(t))))
+        # REF_OUTPUTS is the spec's order of outputs (fmi_support.reference_spec).
+        return gen.sample_list(t)
 
     # -- hooks -------------------------------------------------------------------------------
 
@@ -71,14 +72,14 @@ class UAVARMReference(boot.CoreSlave):
         self._gen, self._gen_params = self._build_generator()
         self._y = self._sample(self._gen, self._t)
 
-    def _output(self, name):
+    def _output_values(self):
         if self._y is None:
             try:
                 gen = self._gen if self._gen is not None else self._build_generator()[0]
                 self._y = self._sample(gen, self._t0 if not self._initialized else self._t)
             except Exception:
-                self._y = {n: _NAN for n in self._spec.names("output")}
-        return self._y[name]
+                self._y = [_NAN] * len(self._output_names)
+        return self._y
 
     def _step(self, t, h):
         t_next = t + h

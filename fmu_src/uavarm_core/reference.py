@@ -850,7 +850,11 @@ class ReferenceGenerator:
         ndarray, shape (24,)
             Values ordered as :data:`REF_OUTPUTS` (units in :data:`REF_OUTPUT_INFO`).
         """
-        return np.array(self._pose(t) + self._disturbances(t))
+        return np.array(self.sample_list(t))
+
+    def sample_list(self, t: float) -> list[float]:
+        """:meth:`sample_vector` as a list of 24 plain floats (the FMU's outputs; no numpy)."""
+        return self._pose(t) + self._disturbances(t)
 
     def sample(self, t: float) -> RefSample:
         """The reference at time ``t`` (s) as a :class:`RefSample` of (3,) arrays."""

@@ -105,8 +105,15 @@ class LoggedSlave:
         try:
             return fn(*args, **kwargs)
         except FMICallException as exc:
-            self._flush_log()
-            self._raise(exc.function or call, t, exc.status, "")
+            self.failed(exc, call, t)
+
+    def failed(self, exc: FMICallException, call: str, t: float):
+        """Raise ``error`` for the failed FMI call ``exc`` at ``t``, with the FMU's log.
+
+        For hot loops that call FMPy's low-level functions in their own ``try``.
+        """
+        self._flush_log()
+        self._raise(exc.function or call, t, exc.status, "")
 
     def _flush_log(self) -> None:
         # pythonfmu forwards an instance's messages when a later call returns.

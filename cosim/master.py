@@ -2,7 +2,11 @@
 
 One :class:`~cosim.config.MasterConfig` describes the run. The master
 
-- resolves every variable name to a value reference once, and gets and sets in batches;
+- resolves every variable name to a value reference once, and gets and sets in batches:
+  the ctypes arrays of value references and values are built once per run and handed to
+  FMPy's low-level ``fmi2GetReal`` / ``fmi2SetReal``, one get per FMU and exchange level, and
+  the sets to an FMU are held back until it is next read or stepped, so that it gets one set
+  per exchange (values move between the arrays by ``memmove``, never through Python lists);
 - orders the data exchange of a communication point from the declared output dependencies
   (Gauss-Seidel): an input is set once the output feeding it is current, so direct-feedthrough
   FMUs (the controller) act on the same instant's measurements with no one-step delay, and an
@@ -11,25 +15,32 @@ One :class:`~cosim.config.MasterConfig` describes the run. The master
 - streams results to CSV as the run goes and, when an FMI call fails, stops with a
   :class:`MasterError` naming the FMU, the call, the time and the FMU's own log lines, while
   the result keeps every row recorded before;
-- releases every instance and temporary folder, also when a run fails.
+- releases every instance and temporary folder, also when a run fails;
+- counts the wall time spent in each FMU (instantiation, ``fmi2DoStep``, get and set) and in
+  the master itself (:class:`RunTimes`).
 """
 from __future__ import annotations
 
 import csv
 import shutil
 import time as _time
+from ctypes import addressof, memmove, sizeof
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from fmpy import extract, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import fmi2Real, fmi2True, fmi2ValueReference
 
 from .config import GAUSS_SEIDEL, JACOBI, ConfigError, MasterConfig
 from .instance import STATUS_LABELS, LoggedSlave, MasterError
 from .values import fmi_value
 
-__all__ = ["AlgebraicLoopError", "Master", "MasterError", "RunResult", "STATUS_LABELS",
-           "connect_by_name", "exchange_plan"]
+__all__ = ["AlgebraicLoopError", "FmuTimes", "Master", "MasterError", "RunResult", "RunTimes",
+           "STATUS_LABELS", "connect_by_name", "exchange_plan"]
+
+_DOUBLE = sizeof(fmi2Real)
 
 
 class AlgebraicLoopError(ConfigError):
@@ -37,11 +48,61 @@ class AlgebraicLoopError(ConfigError):
 
 
 @dataclass
+class FmuTimes:
+    """Wall time spent inside one FMU's FMI calls during a run, [s].
+
+    Attributes
+    ----------
+    instantiate : float
+        ``fmi2Instantiate`` to the end of ``fmi2ExitInitializationMode`` (parameters included).
+    do_step : float
+        All ``fmi2DoStep`` calls.
+    get, set : float
+        All ``fmi2GetReal`` / ``fmi2SetReal`` calls of the exchanges and the recording.
+    """
+
+    instantiate: float = 0.0
+    do_step: float = 0.0
+    get: float = 0.0
+    set: float = 0.0
+
+    @property
+    def stepping(self) -> float:
+        """``do_step + get + set``: the FMU's share of the stepping loop, [s]."""
+        return self.do_step + self.get + self.set
+
+
+@dataclass
+class RunTimes:
+    """Where the wall time of a run went.
+
+    Attributes
+    ----------
+    fmus : dict of str to FmuTimes
+        By instance name, in the configuration's order.
+    loop : float
+        Wall time of the stepping loop (every exchange, recording and step), [s].
+    steps : int
+        Communication steps taken.
+    """
+
+    fmus: dict = field(default_factory=dict)
+    loop: float = 0.0
+    steps: int = 0
+
+    @property
+    def master(self) -> float:
+        """Time of the loop spent outside the FMUs (exchange, recording, CSV), [s]."""
+        return self.loop - sum(t.stepping for t in self.fmus.values())
+
+
+@dataclass
 class RunResult:
     """What a run produced.
 
     ``data`` is a structured array with column ``time`` and ``<instance>.<variable>`` columns;
-    ``error`` is the :class:`MasterError` that stopped the run, or ``None``.
+    ``error`` is the :class:`MasterError` that stopped the run, or ``None``; ``times`` says
+    where the wall time went (:class:`RunTimes`).
     """
 
     data: np.ndarray
@@ -49,6 +110,7 @@ class RunResult:
     wall_time: float
     steps: int
     csv: Path | None = None
+    times: RunTimes = field(default_factory=RunTimes)
 
     @property
     def ok(self) -> bool:
@@ -66,6 +128,7 @@ class _Instance:
     unzip: str
     slave: LoggedSlave | None = None
     vars: dict = field(default_factory=dict)
+    vr_names: dict = field(default_factory=dict)     # Real value reference -> variable name
     feedthrough: dict = field(default_factory=dict)  # output name -> tuple of input names
 
     @property
@@ -85,6 +148,7 @@ def _load(cfg_fmu) -> _Instance:
     unzip = extract(str(path))
     inst = _Instance(cfg_fmu.name, path, md, unzip)
     inst.vars = {v.name: v for v in md.modelVariables}
+    inst.vr_names = {v.valueReference: v.name for v in md.modelVariables if v.type == "Real"}
     outputs = [v for v in md.modelVariables if v.causality == "output"]
     for u in md.outputs:
         deps = u.dependencies
@@ -143,6 +207,201 @@ def exchange_plan(instances: dict, connections, external_targets=()):
     return [levels[k] for k in sorted(levels)]
 
 
+class _Get:
+    """One ``fmi2GetReal`` of a compiled exchange: value references and values allocated once.
+
+    The first ``n`` references are the exchange's; on a recording step the call reads
+    ``n_rec`` (the recorded outputs follow) and ``rec_runs`` copy those into the row.
+    """
+
+    __slots__ = ("inst", "slave", "fn", "c", "vr", "n", "n_rec", "buf", "rec_runs", "times", "vrs")
+
+    def __init__(self, inst, vrs, times):
+        self.inst, self.slave, self.times = inst, inst.slave, times
+        self.vrs = list(vrs)
+        self.n = self.n_rec = len(self.vrs)
+        self.rec_runs = []
+
+    def extend(self, vrs):
+        """Also read ``vrs`` on recording steps; returns the index of the first one."""
+        first = len(self.vrs)
+        self.vrs += vrs
+        self.n_rec = len(self.vrs)
+        return first
+
+    def allocate(self):
+        self.fn, self.c = self.slave.fmu.fmi2GetReal, self.slave.fmu.component
+        self.vr = (fmi2ValueReference * max(1, self.n_rec))(*self.vrs)
+        self.buf = (fmi2Real * max(1, self.n_rec))()
+
+
+class _Set:
+    """One ``fmi2SetReal`` of a compiled exchange, gathering its values from earlier gets."""
+
+    __slots__ = ("inst", "slave", "fn", "c", "vr", "n", "buf", "runs", "ext", "times", "slots")
+
+    def __init__(self, inst, slots, times):
+        # slots: ("conn", _Get, index, vr) | ("ext", InputSignal, vr) | ("zero", vr)
+        self.inst, self.slave, self.times, self.slots = inst, inst.slave, times, list(slots)
+        self.n = len(self.slots)
+
+    def allocate(self):
+        self.fn, self.c = self.slave.fmu.fmi2SetReal, self.slave.fmu.component
+        self.vr = (fmi2ValueReference * self.n)(*(sl[-1] for sl in self.slots))
+        self.buf = (fmi2Real * self.n)()
+        self.ext = [(j, sl[1]) for j, sl in enumerate(self.slots) if sl[0] == "ext"]
+        # Consecutive slots read by one get at consecutive positions move as one block.
+        runs = []
+        for j, sl in enumerate(self.slots):
+            if sl[0] != "conn":
+                continue
+            get, i = sl[1], sl[2]
+            if runs and runs[-1][0] is get and runs[-1][1] + runs[-1][3] == i and runs[-1][2] + runs[-1][3] == j:
+                runs[-1][3] += 1
+            else:
+                runs.append([get, i, j, 1])
+        self.runs = [(addressof(self.buf) + j * _DOUBLE, addressof(get.buf) + i * _DOUBLE, m * _DOUBLE)
+                     for get, i, j, m in runs]
+
+
+def _runs(pairs, dst_addr, src_addr):
+    """``memmove`` arguments that copy ``src[i]`` to ``dst[j]`` for the ``(i, j)`` pairs."""
+    runs = []
+    for i, j in pairs:
+        if runs and runs[-1][0] + runs[-1][2] == i and runs[-1][1] + runs[-1][2] == j:
+            runs[-1][2] += 1
+        else:
+            runs.append([i, j, 1])
+    return [(dst_addr + j * _DOUBLE, src_addr + i * _DOUBLE, m * _DOUBLE) for i, j, m in runs]
+
+
+class _Exchange:
+    """The data exchange of a communication point, compiled once per run.
+
+    ``ops`` is the sequence of gets and sets of an ordinary point, ``zero_ops`` that of a first
+    point with ``initial_inputs="zero"``; ``pre`` and ``post`` are the gets of recorded
+    outputs that no exchange get could carry (read before the exchange under Jacobi, after it
+    under Gauss-Seidel); ``row`` is the recorded row, time first.
+
+    The sets to an FMU are held back until just before the FMU is next read (or to the end of
+    the exchange): the calls on any one FMU keep their order and values, so the FMU sees what
+    the level-by-level exchange would give it, with one set instead of one per level. A
+    recorded output rides on the FMU's exchange get when nothing that it depends on (declared
+    dependencies) is set between that get and the moment the row is taken.
+    """
+
+    def __init__(self, instances, plan, ext, record, times, record_first):
+        self.times = times
+        pending = {name: [] for name in instances}
+        ops = []
+        for (name, var), sig in ext:
+            pending[name].append(("ext", sig, instances[name].vars[var].valueReference))
+        for level in plan:
+            reads: dict = {}
+            for (src, out), _ in level:
+                reads.setdefault(src, []).append(instances[src].vars[out].valueReference)
+            gets = {}
+            for src, vrs in reads.items():
+                if pending[src]:
+                    ops.append(_Set(instances[src], pending[src], times[src]))
+                    pending[src] = []
+                gets[src] = _Get(instances[src], vrs, times[src])
+                ops.append(gets[src])
+            position = {src: 0 for src in reads}
+            for (src, out), (dst, inp) in level:
+                pending[dst].append(("conn", gets[src], position[src], instances[dst].vars[inp].valueReference))
+                position[src] += 1
+        for name, slots in pending.items():
+            if slots:
+                ops.append(_Set(instances[name], slots, times[name]))
+        self.ops = ops
+
+        # First point with zero inputs: one set per FMU, every connected input 0.0.
+        zero: dict = {}
+        for (name, var), sig in ext:
+            zero.setdefault(name, []).append(("ext", sig, instances[name].vars[var].valueReference))
+        for level in plan:
+            for _, (dst, inp) in level:
+                zero.setdefault(dst, []).append(("zero", instances[dst].vars[inp].valueReference))
+        self.zero_ops = [_Set(instances[name], slots, times[name]) for name, slots in zero.items()]
+
+        # The row: each recorded output rides on an exchange get where it can.
+        self.row = (fmi2Real * (1 + len(record)))()
+        columns: dict = {}
+        for col, (name, var) in enumerate(record, start=1):
+            columns.setdefault(name, []).append((col, instances[name].vars[var]))
+        self.pre, self.post = [], []
+        self._carried = []  # (get, [(index in get.buf, column)]) to turn into memmove runs
+        self._separate = []  # (get, [(index, column)])
+        for name, cols in columns.items():
+            get = self._carrier(instances[name], ops, [v.name for _, v in cols], record_first)
+            vrs = [v.valueReference for _, v in cols]
+            if get is None:
+                get = _Get(instances[name], vrs, times[name])
+                (self.pre if record_first else self.post).append(get)
+                self._separate.append((get, [(i, col) for i, (col, _) in enumerate(cols)]))
+            else:
+                first = get.extend(vrs)
+                self._carried.append((get, [(first + i, col) for i, (col, _) in enumerate(cols)]))
+        # The first point with zero inputs has no exchange gets: all of its row is read apart.
+        self.zero_reads = []
+        self._zero_separate = []
+        for name, cols in columns.items():
+            get = _Get(instances[name], [v.valueReference for _, v in cols], times[name])
+            self.zero_reads.append(get)
+            self._zero_separate.append((get, [(i, col) for i, (col, _) in enumerate(cols)]))
+
+    @staticmethod
+    def _carrier(inst, ops, outputs, record_first):
+        """The exchange get of ``inst`` that can carry these recorded outputs, or None."""
+        needs = set()
+        for out in outputs:
+            needs.update(inst.feedthrough.get(out, tuple(inst.vars)))
+        mine = [op for op in ops if op.inst is inst]
+        order = mine if record_first else mine[::-1]
+        for op in order:
+            if isinstance(op, _Get):
+                return op
+            set_names = {inst.vr_names[sl[-1]] for sl in op.slots}
+            if set_names & needs:
+                return None
+        return None
+
+    def allocate(self):
+        """Allocate every ctypes array (after instantiation: the calls need the component)."""
+        for op in self.ops + self.zero_ops + self.pre + self.post + self.zero_reads:
+            op.allocate()
+        row = addressof(self.row)
+        for get, pairs in self._carried + self._separate + self._zero_separate:
+            get.rec_runs = _runs(pairs, row, addressof(get.buf))
+
+
+def _run_ops(ops, t, recording, pc=_time.perf_counter, move=memmove):
+    """Execute compiled gets and sets at communication point ``t``; see :class:`_Exchange`."""
+    for op in ops:
+        if op.__class__ is _Get:
+            t1 = pc()
+            try:
+                op.fn(op.c, op.vr, op.n_rec if recording else op.n, op.buf)
+            except FMICallException as exc:
+                op.slave.failed(exc, "fmi2GetReal", t)
+            op.times.get += pc() - t1
+            if recording:
+                for args in op.rec_runs:
+                    move(*args)
+        else:
+            for args in op.runs:
+                move(*args)
+            for j, sig in op.ext:
+                op.buf[j] = sig.at(t)
+            t1 = pc()
+            try:
+                op.fn(op.c, op.vr, op.n, op.buf)
+            except FMICallException as exc:
+                op.slave.failed(exc, "fmi2SetReal", t)
+            op.times.set += pc() - t1
+
+
 class Master:
     """Runs a :class:`MasterConfig`; see the module docstring."""
 
@@ -161,12 +420,14 @@ class Master:
         """
         cfg = self.config
         instances: dict[str, _Instance] = {}
-        writer = csv_file = None
+        csv_file = None
         rows: list = []
         error = None
         t_wall = _time.perf_counter()
         k_done = 0
         columns: list[str] = []
+        times = RunTimes(fmus={f.name: FmuTimes() for f in cfg.fmus})
+        t_loop = None
         try:
             for f in cfg.fmus:
                 instances[f.name] = _load(f)
@@ -182,44 +443,60 @@ class Master:
             if cfg.csv is not None:
                 Path(cfg.csv).parent.mkdir(parents=True, exist_ok=True)
                 csv_file = open(cfg.csv, "w", newline="")
-                writer = csv.writer(csv_file)
-                writer.writerow(columns)
-            batches = self._compile(instances, plan, ext, record)
+                csv.writer(csv_file).writerow(columns)
             t0, h, n = cfg.start_time, cfg.step, cfg.n_steps
             every = 1 if cfg.output_interval is None else int(round(cfg.output_interval / h))
-            self._instantiate(instances, t0)
             record_first = cfg.algorithm == JACOBI
+            self._instantiate(instances, t0, times)
+            xc = _Exchange(instances, plan, ext, record, times.fmus, record_first)
+            xc.allocate()
+            steppers = [(inst.slave, inst.fmu.fmi2DoStep, inst.fmu.component, times.fmus[name])
+                        for name, inst in instances.items()]
+            row, write = xc.row, (csv_file.write if csv_file is not None else None)
+            pc = _time.perf_counter
+            t_loop = pc()
             for k in range(n + 1):
                 t = t0 + k * h
                 recording = k % every == 0 or k == n
+                zero = k == 0 and cfg.initial_inputs == "zero"
                 if recording and record_first:
-                    rows.append(self._read_row(instances, batches["record"], t))
-                if k == 0 and cfg.initial_inputs == "zero":
-                    self._zero_inputs(instances, batches, ext, t)
-                else:
-                    self._exchange(instances, batches, ext, t)
-                if recording and not record_first:
-                    rows.append(self._read_row(instances, batches["record"], t))
-                if recording and writer is not None:
-                    writer.writerow([repr(v) for v in rows[-1]])
-                    if len(rows) % 200 == 0:
-                        csv_file.flush()
+                    _run_ops(xc.zero_reads if zero else xc.pre, t, True)
+                _run_ops(xc.zero_ops if zero else xc.ops, t, recording)
+                if recording:
+                    if not record_first:
+                        _run_ops(xc.zero_reads if zero else xc.post, t, True)
+                    row[0] = t
+                    values = row[:]
+                    rows.append(values)
+                    if write is not None:
+                        # repr: the shortest text that reads back to the same double.
+                        write(",".join(map(repr, values)) + "\r\n")
+                        if len(rows) % 200 == 0:
+                            csv_file.flush()
                 if k == n:
                     break
-                for inst in instances.values():
-                    self._call(inst, "fmi2DoStep", t, inst.fmu.doStep, t, h)
+                for slave, do_step, c, tm in steppers:
+                    t1 = pc()
+                    try:
+                        do_step(c, t, h, fmi2True)
+                    except FMICallException as exc:
+                        slave.failed(exc, "fmi2DoStep", t)
+                    tm.do_step += pc() - t1
                 k_done = k + 1
                 if progress is not None:
                     progress(k_done, n)
         except MasterError as exc:
             error = exc
         finally:
+            if t_loop is not None:
+                times.loop = _time.perf_counter() - t_loop
+            times.steps = k_done
             if csv_file is not None:
                 csv_file.close()
             self._release(instances)
         data = self._to_structured(columns, rows)
         return RunResult(data, error, _time.perf_counter() - t_wall, k_done,
-                         Path(cfg.csv) if cfg.csv is not None else None)
+                         Path(cfg.csv) if cfg.csv is not None else None, times)
 
     # ------------------------------------------------------------------ setup
     @staticmethod
@@ -242,32 +519,18 @@ class Master:
         if record is None:
             return [(n, v.name) for n, inst in instances.items()
                     for v in inst.md.modelVariables if v.causality == "output" and v.type == "Real"]
-        return [_split(r, instances) for r in record]
+        out = [_split(r, instances) for r in record]
+        for n, v in out:
+            if instances[n].vars[v].type != "Real":
+                raise ConfigError(f"record {n}.{v}: only Real variables can be recorded")
+        return out
 
-    @staticmethod
-    def _compile(instances, plan, ext, record):
-        """Value references per FMU for each exchange level and for recording."""
-        levels = []
-        for level in plan:
-            reads: dict[str, list] = {}
-            writes: dict[str, list] = {}
-            for (s, o), (d, i) in level:
-                reads.setdefault(s, []).append(instances[s].vars[o].valueReference)
-                writes.setdefault(d, []).append((instances[d].vars[i].valueReference, s, len(reads[s]) - 1))
-            levels.append((reads, writes))
-        rec: dict[str, list] = {}
-        order = []
-        for n, v in record:
-            rec.setdefault(n, []).append(instances[n].vars[v].valueReference)
-            order.append((n, len(rec[n]) - 1))
-        ext_vrs = [(n, instances[n].vars[v].valueReference, sig) for (n, v), sig in ext]
-        return {"levels": levels, "record": (rec, order), "ext": ext_vrs}
-
-    def _instantiate(self, instances, t0):
+    def _instantiate(self, instances, t0, times):
         cfg = self.config
         by_name = {f.name: f for f in cfg.fmus}
         for name, inst in instances.items():
             md = inst.md
+            t1 = _time.perf_counter()
             inst.slave = LoggedSlave(md, inst.unzip, name, echo=by_name[name].logging)
             inst.slave.instantiate(t0)
             self._call(inst, "fmi2SetupExperiment", t0, inst.fmu.setupExperiment,
@@ -276,6 +539,7 @@ class Master:
             self._call(inst, "fmi2EnterInitializationMode", t0, inst.fmu.enterInitializationMode)
             self._call(inst, "fmi2ExitInitializationMode", t0, inst.fmu.exitInitializationMode)
             inst.slave.initialized = True
+            times.fmus[name].instantiate = _time.perf_counter() - t1
 
     def _set_parameters(self, inst, params, t0):
         for pname, value in params.items():
@@ -300,30 +564,6 @@ class Master:
     @staticmethod
     def _call(inst, call, t, fn, *args, **kwargs):
         return inst.slave.call(call, t, fn, *args, **kwargs)
-
-    def _exchange(self, instances, batches, ext, t):
-        for name, vr, sig in batches["ext"]:
-            self._call(instances[name], "fmi2SetReal", t, instances[name].fmu.setReal, [vr], [sig.at(t)])
-        for reads, writes in batches["levels"]:
-            values = {s: self._call(instances[s], "fmi2GetReal", t, instances[s].fmu.getReal, vrs)
-                      for s, vrs in reads.items()}
-            for d, items in writes.items():
-                self._call(instances[d], "fmi2SetReal", t, instances[d].fmu.setReal,
-                           [vr for vr, _, _ in items], [values[s][j] for _, s, j in items])
-
-    def _zero_inputs(self, instances, batches, ext, t):
-        for name, vr, sig in batches["ext"]:
-            self._call(instances[name], "fmi2SetReal", t, instances[name].fmu.setReal, [vr], [sig.at(t)])
-        for _, writes in batches["levels"]:
-            for d, items in writes.items():
-                self._call(instances[d], "fmi2SetReal", t, instances[d].fmu.setReal,
-                           [vr for vr, _, _ in items], [0.0] * len(items))
-
-    def _read_row(self, instances, record, t):
-        rec, order = record
-        vals = {n: self._call(instances[n], "fmi2GetReal", t, instances[n].fmu.getReal, vrs)
-                for n, vrs in rec.items()}
-        return [t] + [vals[n][j] for n, j in order]
 
     @staticmethod
     def _release(instances):

@@ -164,6 +164,7 @@ def fmt_time(t):
 
 _TYPES = {"Real": Real, "Integer": Integer, "String": String}
 _NAN = float("nan")
+_UNKNOWN = object()  # non_finite_input not yet computed for the current inputs
 
 
 class CoreSlave(Fmi2Slave):
@@ -207,6 +208,7 @@ class CoreSlave(Fmi2Slave):
         self.params = params_factory()
         self._input_names = spec.names("input")
         self._inputs = {v.name: float(v.start) for v in spec.variables if v.causality == "input"}
+        self._non_finite = _UNKNOWN  # cache of non_finite_input(), reset when an input changes
         self._failure = None      # message once the instance cannot step any more
         self._initialized = False  # True after exit_initialization_mode
         self._t0 = 0.0
@@ -284,6 +286,7 @@ class CoreSlave(Fmi2Slave):
         # Outputs are cached on the inputs: any change of the bits (even 0.0 -> -0.0) counts.
         if not (value == old and math.copysign(1.0, value) == math.copysign(1.0, old)):
             self._inputs[name] = value
+            self._non_finite = _UNKNOWN
             self._invalidate()
 
     def param_values(self):
@@ -292,7 +295,10 @@ class CoreSlave(Fmi2Slave):
 
     def non_finite_input(self):
         """The first input whose value is NaN or infinite, or None."""
-        return self._fmi.first_non_finite(self._input_names, self._inputs)
+        # Asked at every step and every output evaluation; the answer changes only with the inputs.
+        if self._non_finite is _UNKNOWN:
+            self._non_finite = self._fmi.first_non_finite(self._input_names, self._inputs)
+        return self._non_finite
 
     # -- hooks -------------------------------------------------------------------------------
 
@@ -435,6 +441,7 @@ class CoreSlave(Fmi2Slave):
                 if not (value == old and math.copysign(1.0, value) == math.copysign(1.0, old)):
                     inputs[name] = value
                     changed = True
+                    self._non_finite = _UNKNOWN
         except Exception:
             # A value that is no number: redo the call variable by variable, which logs it and
             # sets the others (those already written compare equal and change nothing).
@@ -489,6 +496,7 @@ class CoreSlave(Fmi2Slave):
                 return
             self.params = self._fmi.params_from_values(self._params_factory, state["params"])
             self._inputs = {name: float(state["inputs"][name]) for name in self._input_names}
+            self._non_finite = _UNKNOWN
             self._failure = state["failure"]
             self._initialized = bool(state["initialized"])
             self._t0 = float(state["t0"])

@@ -34,6 +34,7 @@ class UAVARMController(boot.CoreSlave):
         self._y = None             # output values (spec order) for the current inputs and state
         self._last_valid = None    # the last outputs the law produced, {name: value}
         self._t = 0.0              # current communication point
+        self._mr = None            # (Measurement, Reference) of the current inputs
 
     def _build_controller(self):
         values = self.param_values()
@@ -51,13 +52,17 @@ class UAVARMController(boot.CoreSlave):
         return self._provisional[0]
 
     def _meas_ref(self):
-        return (core.closed_loop.measurement_from_outputs(self._inputs),
-                fmi.reference_from_inputs(self._inputs))
+        # Built once per input change: both the outputs and the step use them.
+        if self._mr is None:
+            self._mr = (core.closed_loop.measurement_from_outputs(self._inputs),
+                        fmi.reference_from_inputs(self._inputs))
+        return self._mr
 
     # -- hooks -------------------------------------------------------------------------------
 
     def _invalidate(self):
         self._y = None
+        self._mr = None
         if not self._initialized:
             self._provisional = None
 

@@ -280,3 +280,24 @@ def test_plant_output_vector_is_in_the_spec_order():
     s.initialize()
     assert s.slave._output_values() == [float(_Y0[n]) for n in PLANT_OUTPUTS]
     assert list(s.slave._output_names) == list(PLANT_OUTPUTS)
+
+
+@pytest.mark.parametrize("cls", [Plant, Ctrl], ids=lambda c: c.__name__)
+def test_a_non_finite_input_is_seen_after_every_kind_of_set(cls):
+    names = PLANT_INPUTS if cls is Plant else CONTROLLER_INPUTS
+    s = _stepped(cls)
+    vrs = [s.vr[n] for n in names]
+    good = s.slave.get_real(vrs)
+    saved = s.slave._get_fmu_state()
+    bad = list(good)
+    bad[4] = math.inf
+    s.slave.set_real(vrs, bad)  # batched
+    assert s.slave.do_step(0.1, H) is False
+    assert any(f"input {names[4]} = inf" in m for _, m in s.messages())
+    s.slave.set_real(vrs, good)
+    assert s.slave.do_step(0.1, H) is True
+    s.slave._set([vrs[2]], [NAN], Real)  # per variable
+    assert s.slave.do_step(0.1 + H, H) is False
+    assert any(f"input {names[2]} = nan" in m for _, m in s.messages())
+    s.slave._set_fmu_state(saved)  # a state with finite inputs
+    assert s.slave.do_step(0.1 + H, H) is True

@@ -129,11 +129,30 @@ def summary(name, mode, result, metrics, folder) -> str:
             f"  peak rotor thrust {metrics['thrust_peak']:.2f} N of {metrics['f_max']:g} N "
             f"(a rotor at a thrust limit {100 * metrics.get('thrust_sat_frac', 0.0):.1f} % of the time)",
         ]
-    lines += [f"  simulated {sim_t:.3f} s in {result.wall_time:.1f} s wall: real-time factor {rtf:.2f}",
-              f"  results in {folder}"]
+    lines += [f"  simulated {sim_t:.3f} s in {result.wall_time:.1f} s wall: real-time factor {rtf:.2f}"]
+    lines += time_lines(result.times)
+    lines += [f"  results in {folder}"]
     if not result.ok:
         lines.append(f"  {result.error}")
     return "\n".join(lines)
+
+
+def time_lines(times) -> list[str]:
+    """Where the wall time of a run went: each FMU's FMI calls and the master, as totals [s]
+    and per communication step [us] (``RunResult.times``)."""
+    steps = max(times.steps, 1)
+
+    def cell(seconds):
+        return f"{seconds:8.3f} {seconds / steps * 1e6:7.1f}"
+
+    lines = [f"  wall time over {times.steps} steps, total s and per step us:",
+             f"    {'':<12} {'doStep':>16} {'get':>16} {'set':>16}   instantiate"]
+    for name, tm in times.fmus.items():
+        lines.append(f"    {name:<12} {cell(tm.do_step)} {cell(tm.get)} {cell(tm.set)}   {tm.instantiate:8.3f} s")
+    lines.append(f"    {'master':<12} {cell(times.master)}  (exchange, recording, CSV, progress)")
+    lines.append("    (an FMU that computes its outputs when they are first read, as the controller's "
+                 "direct feedthrough does, counts that in get)")
+    return lines
 
 
 def cmd_run(args) -> int:

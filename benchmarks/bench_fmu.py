@@ -1,22 +1,33 @@
-"""Speed of the kit in one run: forward dynamics, plant FMU steps, and a full co-simulation.
+"""Speed of the kit in one run, in microseconds and in aba units.
 
-Prints (asserts nothing):
+Every figure is also divided by the time of Pinocchio's ``aba`` on the default arm, measured in
+the same process and the same run ("aba units"): absolute times vary several-fold between
+machines and between runs on one machine, their ratios much less. Prints (asserts nothing):
 
-1. microseconds per forward-dynamics evaluation: the plant's FastDynamics and Pinocchio's aba;
-2. microseconds per 1 ms ``fmi2DoStep`` of the plant FMU through FMPy (and per controller
-   FMU step with its inputs set and outputs read);
-3. the ``circle`` scenario (20 s at 1 ms): wall time and real-time factor through the three
-   FMUs under the kit's master, through the pure core loop, and the FMI overhead.
+- Pinocchio's ``aba`` and the plant's ``FastDynamics.accel``, default arm;
+- the plant's 1 ms ``fmi2DoStep``, and the cycle a master runs on it (set the inputs, step,
+  read the state);
+- the controller's step as the kit's master drives it: set its 35 inputs, read ``u`` (direct
+  feedthrough: the law runs here), ``fmi2DoStep``;
+- the closed loop per 1 ms step through the three FMUs under the kit's master (``circle``),
+  with the time of each FMU and of the master, and the same loop on the core (no FMI);
+- one FMU, ``fmi2Instantiate`` to the end of ``fmi2ExitInitializationMode``, for each FMU;
+- the plant's 1 ms step on the core for arms of n = 2, 3, 4, 6 and 8 joints.
 
-    python benchmarks/bench_fmu.py [--t-end 20] [--skip-cosim]
+    python benchmarks/bench_fmu.py [--t-end 20] [--skip-cosim] [--update-readme]
+
+``--update-readme`` writes the table between README.md's ``<!-- speed:begin -->`` and
+``<!-- speed:end -->`` markers.
 """
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 import tempfile
 import time
 import timeit
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,123 +39,329 @@ sys.path.insert(0, str(ROOT))
 from build_fmu.build import build_all  # noqa: E402
 from cosim.master import Master  # noqa: E402
 from cosim.scenarios import scenario_run  # noqa: E402
-from uavarm_core.chain import arm_chain  # noqa: E402
+from uavarm_core.chain import Chain, Link, arm_chain  # noqa: E402
 from uavarm_core.closed_loop import LoopConfig, run_loop  # noqa: E402
 from uavarm_core.fastdyn import FastDynamics  # noqa: E402
-from uavarm_core.params import ModelParams  # noqa: E402
+from uavarm_core.params import ModelParams, PlantParams  # noqa: E402
+from uavarm_core.plant import PlantModel  # noqa: E402
 from uavarm_core.rotation import euler_to_rot  # noqa: E402
+from uavarm_core.signals import CONTROLLER_INPUTS, STATE_NAMES, U_NAMES  # noqa: E402
+
+JOINTS = (2, 3, 4, 6, 8)
+FMUS = ("UAVARMPlant", "UAVARMReference", "UAVARMController")
 
 
-def best_us(fn, number: int, repeat: int = 5) -> float:
-    return min(timeit.repeat(fn, number=number, repeat=repeat)) / number * 1e6
+def best_us(fn, repeat: int = 5, budget_s: float = 0.1) -> float:
+    """Best-of-``repeat`` microseconds per call, each repeat timing about ``budget_s``."""
+    timer = timeit.Timer(fn)
+    number, took = timer.autorange()
+    number = max(1, int(number * budget_s / max(took, 1e-9)))
+    return min(timer.repeat(repeat=repeat, number=number)) / number * 1e6
 
 
-def bench_dynamics() -> None:
-    chain = arm_chain(ModelParams())
-    fd = FastDynamics(chain, 9.81)
-    rng = np.random.default_rng(1)
-    R = euler_to_rot(rng.normal(scale=0.3, size=3))
-    q, xi, tau = rng.normal(size=2), rng.normal(size=8), rng.normal(size=8)
-    Rf, ql, xil, taul = (R.ravel().tolist(), q.tolist(), xi.tolist(), tau.tolist())  # plain floats
-    print("forward dynamics, default arm (us per evaluation):")
-    print(f"  uavarm FastDynamics.accel     {best_us(lambda: fd.accel(Rf, ql, xil, taul), 2000):8.2f}")
+@dataclass
+class Row:
+    quantity: str
+    us: float
+    aba_us: float  # the unit beside this row
+    note: str = ""
+
+    @property
+    def units(self) -> float:
+        return self.us / self.aba_us
+
+
+class Table:
+    """Rows in microseconds and aba units, each row with ``aba`` timed just before and after it
+    (the mean of the two is its unit), so that a load that comes and goes during the run moves
+    a row's microseconds and its unit together."""
+
+    def __init__(self, aba):
+        self.aba = aba
+        self.rows: list[Row] = []
+        self.notes: list[str] = []
+        self._last = aba()
+
+    def add(self, quantity: str, us: float, note: str = "", unit: bool = False) -> None:
+        """One row; ``unit``: the row is aba itself (1 by definition)."""
+        before, self._last = self._last, self.aba()
+        row = Row(quantity, us, us if unit else 0.5 * (before + self._last), note)
+        self.rows.append(row)
+        print(f"  {quantity:<62} {us:10.1f} us {row.units:9.1f} aba  {note}", flush=True)
+
+    def markdown(self) -> str:
+        lines = ["| quantity | us | aba units |", "|---|---|---|"]
+        for r in self.rows:
+            digits = 2 if r.units < 10 else (1 if r.units < 1000 else 0)
+            us = f"{r.us:.2f}" if r.us < 10 else (f"{r.us:.1f}" if r.us < 1e4 else f"{r.us:.0f}")
+            lines.append(f"| {r.quantity} | {us} | {r.units:.{digits}f} |")
+        return "\n".join(lines + [""] + self.notes)
+
+
+# ---------------------------------------------------------------------------------------------
+# The unit
+# ---------------------------------------------------------------------------------------------
+
+def aba_timer():
+    """A function timing Pinocchio's ``aba`` on the default arm (us), or None without Pinocchio."""
     try:
         import pinocchio as pin
     except ImportError:
-        print("  pinocchio.aba                 (pinocchio not installed: pip install pin)")
-        return
+        return None
     sys.path.insert(0, str(ROOT / "tests"))
     from oracle import pin_config, pinocchio_model
 
+    chain = arm_chain(ModelParams())
     model = pinocchio_model(chain)
     data = model.createData()
+    rng = np.random.default_rng(1)
+    R = euler_to_rot(rng.normal(scale=0.3, size=3))
+    q, xi, tau = rng.normal(size=2), rng.normal(size=8), rng.normal(size=8)
     qp = pin_config(np.zeros(3), R, q)
-    print(f"  pinocchio.aba (C++)           {best_us(lambda: pin.aba(model, data, qp, xi, tau), 5000):8.2f}")
+    return lambda: best_us(lambda: pin.aba(model, data, qp, xi, tau), repeat=7, budget_s=0.04)
 
 
-def bench_fmu_steps(dist: Path) -> None:
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
+def accel_us() -> float:
+    fd = FastDynamics(arm_chain(ModelParams()), 9.81)
+    rng = np.random.default_rng(1)
+    R = euler_to_rot(rng.normal(scale=0.3, size=3))
+    Rf, q, xi, tau = R.ravel().tolist(), rng.normal(size=2).tolist(), rng.normal(size=8).tolist(), \
+        rng.normal(size=8).tolist()
+    return best_us(lambda: fd.accel(Rf, q, xi, tau))
 
-    def open_fmu(path):
-        md = read_model_description(str(path))
-        unzip = extract(str(path))
-        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
-                        modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
-        fmu.instantiate()
-        fmu.setupExperiment(startTime=0.0)
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        return fmu, {v.name: v.valueReference for v in md.modelVariables}
 
-    plant, vr = open_fmu(dist / "UAVARMPlant.fmu")
-    plant.setReal([vr["u.f"]], [1.75 * 9.81])
-    outs = [v for k, v in vr.items() if k.startswith(("p.", "quat.", "v.", "omega.", "q", "dq"))]
-    n = 2000
+# ---------------------------------------------------------------------------------------------
+# FMUs through FMPy
+# ---------------------------------------------------------------------------------------------
+
+class Opened:
+    """One FMU instance through FMPy, initialized, with prebuilt ctypes arrays for the calls."""
+
+    def __init__(self, path: Path):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+
+        self.md = read_model_description(str(path))
+        self.unzip = extract(str(path))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName="bench")
+
+    def initialize(self) -> float:
+        """Instantiate to the end of exitInitializationMode; returns the time it took (s)."""
+        t0 = time.perf_counter()
+        self.fmu.instantiate()
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+        return time.perf_counter() - t0
+
+    def arrays(self, names):
+        from fmpy.fmi2 import fmi2Real, fmi2ValueReference
+
+        return ((fmi2ValueReference * len(names))(*(self.vr[n] for n in names)),
+                len(names), (fmi2Real * len(names))())
+
+    def close(self) -> None:
+        import shutil
+
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+        shutil.rmtree(self.unzip, ignore_errors=True)
+
+
+def bench_plant(dist: Path, table: Table) -> None:
+    plant = Opened(dist / "UAVARMPlant.fmu")
+    plant.initialize()
+    fmu, c = plant.fmu, plant.fmu.component
+    u_vr, n_u, u_val = plant.arrays(U_NAMES)
+    u_val[0] = PlantModel(PlantParams()).chain.total_mass * 9.81
+    fmu.fmi2SetReal(c, u_vr, n_u, u_val)
+    y_vr, n_y, y_val = plant.arrays(STATE_NAMES)
     t = [0.0]
 
-    def plant_step():
-        plant.doStep(t[0], 1e-3)
+    def step():
+        fmu.fmi2DoStep(c, t[0], 1e-3, 1)
         t[0] += 1e-3
 
-    us = best_us(plant_step, n, 3)
+    table.add("plant 1 ms `fmi2DoStep`", best_us(step, repeat=5))
 
-    def plant_cycle():  # what a master does each step: set an input, step, read the state
-        plant.setReal([vr["u.f"]], [1.75 * 9.81])
-        plant_step()
-        plant.getReal(outs)
+    def cycle():  # what a master does each step: set the inputs, step, read the state
+        fmu.fmi2SetReal(c, u_vr, n_u, u_val)
+        step()
+        fmu.fmi2GetReal(c, y_vr, n_y, y_val)
 
-    us_cycle = best_us(plant_cycle, n, 3)
-    y = plant.getReal(outs)
-    print("FMUs through FMPy (us per call):")
-    print(f"  plant fmi2DoStep (1 ms)       {us:8.1f}")
-    print(f"  plant set + doStep + get 17   {us_cycle:8.1f}  (outputs are computed when first read)")
-    ctrl, cvr = open_fmu(dist / "UAVARMController.fmu")
-    ins = [cvr[k] for k in ("p.x", "p.y", "p.z", "quat.w", "quat.x", "quat.y", "quat.z", "q1", "q2")]
-    uvr = [cvr[k] for k in ("u.f", "u.tau_x", "u.tau_y", "u.tau_z", "u.tau_q1", "u.tau_q2")]
-    vals = [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    table.add(f"plant cycle: set {n_u} inputs, `fmi2DoStep`, get {n_y} outputs", best_us(cycle, repeat=5))
+    plant.close()
+
+
+def bench_controller(dist: Path, table: Table) -> None:
+    ctrl = Opened(dist / "UAVARMController.fmu")
+    ctrl.initialize()
+    fmu, c = ctrl.fmu, ctrl.fmu.component
+    in_vr, n_in, in_val = ctrl.arrays(CONTROLLER_INPUTS)
+    fmu.fmi2GetReal(c, in_vr, n_in, in_val)  # the start values: the default plant hovering
+    z = CONTROLLER_INPUTS.index("p.z")
+    z0 = in_val[z]
+    u_vr, n_u, u_val = ctrl.arrays(U_NAMES)
     k = [0]
 
-    def ctrl_step():
-        vals[2] = 1.0 + 1e-6 * (k[0] % 7)  # a new measurement each call: no cached output
+    def step():  # as the kit's master drives it; a new measurement each call (no cached output)
         k[0] += 1
-        ctrl.setReal(ins, vals)
-        ctrl.getReal(uvr)
-        ctrl.doStep(k[0] * 1e-3, 1e-3)
+        in_val[z] = z0 + 1e-6 * (k[0] % 7)
+        fmu.fmi2SetReal(c, in_vr, n_in, in_val)
+        fmu.fmi2GetReal(c, u_vr, n_u, u_val)
+        fmu.fmi2DoStep(c, k[0] * 1e-3, 1e-3, 1)
 
-    print(f"  controller set/get/doStep     {best_us(ctrl_step, 500, 3):8.1f}")
-    for f in (plant, ctrl):
-        f.terminate()
-        f.freeInstance()
-    del y
+    table.add(f"controller step: set {n_in} inputs, get `u`, `fmi2DoStep`", best_us(step, repeat=5))
+    ctrl.close()
 
 
-def bench_cosim(dist: Path, t_end: float) -> None:
+_INSTANTIATE = """
+import sys, time
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+md = read_model_description(sys.argv[1])
+fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(sys.argv[1]),
+                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
+t0 = time.perf_counter()
+fmu.instantiate()
+fmu.setupExperiment(startTime=0.0)
+fmu.enterInitializationMode()
+fmu.exitInitializationMode()
+print(time.perf_counter() - t0)
+"""
+
+
+def bench_instantiate(dist: Path, table: Table, repeat: int = 3) -> None:
+    """Each FMU in a fresh process (what a user's run pays), and again in this process."""
+    import subprocess
+
+    for name in FMUS:
+        path = dist / f"{name}.fmu"
+        cold = [float(subprocess.run([sys.executable, "-c", _INSTANTIATE, str(path)], check=True,
+                                     capture_output=True, text=True).stdout.split()[-1])
+                for _ in range(repeat)]
+        inst = Opened(path)
+        warm = inst.initialize()
+        inst.close()
+        table.add(f"{name}: instantiate to end of `exitInitializationMode`", 1e6 * min(cold),
+                  f"(fresh process, best of {repeat}; {warm * 1e3:.0f} ms once its code is loaded)")
+
+
+def bench_cosim(dist: Path, t_end: float, table: Table) -> None:
     run = scenario_run("circle", dist, t_end=t_end, output_interval=0.01)
-    t0 = time.perf_counter()
     res = Master(run.config).run()
-    wall_fmu = time.perf_counter() - t0
+    if not res.ok:
+        raise RuntimeError(f"circle through the FMUs failed: {res.error}")
+    tm = res.times
+    n = tm.steps
+    table.add("closed loop per 1 ms step, 3 FMUs, kit's master, `circle`", tm.loop / n * 1e6,
+              f"({t_end:g} s in {tm.loop:.2f} s: real-time factor {t_end / tm.loop:.2f})")
+    for name, t in tm.fmus.items():
+        table.add(f"... of which {name}: doStep + get + set", t.stepping / n * 1e6,
+                  f"(doStep {t.do_step / n * 1e6:.1f}, get {t.get / n * 1e6:.1f}, set {t.set / n * 1e6:.1f} us)")
+    table.add("... of which the master", tm.master / n * 1e6)
+    table.notes.append("The controller's law runs in its get: its outputs are direct feedthrough, "
+                       "computed when first read.")
     t0 = time.perf_counter()
     core = run_loop(LoopConfig(scenario="circle", t_end=t_end))
-    wall_core = time.perf_counter() - t0
-    assert res.ok and core["error"] is None
-    print(f"circle, {t_end:g} s at 1 ms, plant + reference + controller:")
-    print(f"  through the FMUs (master)     {wall_fmu:8.2f} s wall, real-time factor {t_end / wall_fmu:6.2f}")
-    print(f"  pure core loop (no FMI)       {wall_core:8.2f} s wall, real-time factor {t_end / wall_core:6.2f}")
-    print(f"  FMI overhead                  {100 * (wall_fmu / wall_core - 1):8.1f} %")
+    wall = time.perf_counter() - t0
+    if core["error"] is not None:
+        raise RuntimeError(f"circle on the core failed: {core['error']}")
+    table.add("core loop per step, no FMI, `circle`", wall / round(t_end / 1e-3) * 1e6)
+
+
+# ---------------------------------------------------------------------------------------------
+# The plant on longer arms (core)
+# ---------------------------------------------------------------------------------------------
+
+def hanging_arm(n: int, params: PlantParams) -> Chain:
+    """An n-joint arm with the default arm's reach and mass, hanging below the body, joint axes
+    alternating x and y (the default wrist is n = 2)."""
+    default = arm_chain(params)
+    length, mass = 0.4 / n, 0.25 / n
+    links = []
+    for i in range(n):
+        offset = default.links[0].offset if i == 0 else np.array([0.0, 0.0, -length])
+        axis = np.array([1.0, 0.0, 0.0]) if i % 2 == 0 else np.array([0.0, 1.0, 0.0])
+        i_xx = mass * length * length / 12.0
+        links.append(Link(offset, axis, mass, np.array([0.0, 0.0, -0.5 * length]),
+                          np.diag([i_xx, i_xx, 1e-6]), f"joint{i + 1}"))
+    return Chain(default.body_mass, default.body_inertia, tuple(links), np.array([0.0, 0.0, -length]))
+
+
+def bench_joints(table: Table) -> None:
+    params = PlantParams()
+    per_n = []
+    for n in JOINTS:
+        model = PlantModel(params, chain=hanging_arm(n, params))
+        u = [model.chain.total_mass * params.g, 0.0, 0.0, 0.0] + [0.0] * n
+        state = model.get_state()
+        count = [0]
+
+        def step():
+            count[0] += 1
+            if count[0] % 500 == 0:  # stay near the start: the same work every step
+                model.set_state(state)
+            model.step(1e-3, u)
+
+        us = best_us(step, repeat=9, budget_s=0.03)
+        per_n.append(us)
+        table.add(f"plant 1 ms step on the core, n = {n} joints", us)
+    slope, offset = np.polyfit(JOINTS, per_n, 1)
+    fit = max(abs(offset + slope * n - us) / us for n, us in zip(JOINTS, per_n))
+    line = (f"Plant step on the core against the number of joints: {offset:.1f} us + {slope:.1f} us "
+            f"per joint (the straight line is within {100 * fit:.0f} % of every point).")
+    print(f"    {line}")
+    table.notes.append(line)
+
+
+# ---------------------------------------------------------------------------------------------
+
+def update_readme(text: str) -> bool:
+    readme = ROOT / "README.md"
+    body = readme.read_text()
+    new, n = re.subn(r"(<!-- speed:begin -->\n)(?:.*?\n)?(<!-- speed:end -->)",
+                     lambda m: m.group(1) + text + "\n" + m.group(2), body, flags=re.S)
+    if n != 1:
+        print("README.md has no <!-- speed:begin/end --> markers", file=sys.stderr)
+        return False
+    readme.write_text(new)
+    return True
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--t-end", type=float, default=20.0)
-    ap.add_argument("--skip-cosim", action="store_true")
+    ap.add_argument("--t-end", type=float, default=20.0, help="length of the circle runs [s]")
+    ap.add_argument("--skip-cosim", action="store_true", help="leave out the circle runs")
+    ap.add_argument("--update-readme", action="store_true", help="write the table into README.md")
     args = ap.parse_args(argv)
-    bench_dynamics()
+    aba = aba_timer()
+    if aba is None:
+        print("pinocchio is not installed (pip install pin): no aba units", file=sys.stderr)
+        return 1
+    table = Table(aba)
+    print("us per call, and aba units (Pinocchio's aba timed beside each row)", flush=True)
+    table.add("Pinocchio `aba`, default arm", aba(), unit=True)
+    table.add("`FastDynamics.accel`, default arm", accel_us())
     with tempfile.TemporaryDirectory() as tmp:
-        build_all(Path(tmp))
-        bench_fmu_steps(Path(tmp))
+        dist = Path(tmp)
+        build_all(dist)
+        bench_plant(dist, table)
+        bench_controller(dist, table)
         if not args.skip_cosim:
-            bench_cosim(Path(tmp), args.t_end)
+            bench_cosim(dist, args.t_end, table)
+        bench_instantiate(dist, table)
+    bench_joints(table)
+    units = [r.aba_us for r in table.rows]
+    table.notes.insert(0, f"aba units = us / aba, with aba timed just before and after each row "
+                          f"({min(units):.2f} to {max(units):.2f} us in this run).")
+    text = table.markdown()
+    print()
+    print(text)
+    if args.update_readme and not update_readme(text):
+        return 1
     return 0
 
 

@@ -82,10 +82,16 @@ class Table:
         self.notes: list[str] = []
         self._last = aba()
 
-    def add(self, quantity: str, us: float, note: str = "", unit: bool = False) -> None:
-        """One row; ``unit``: the row is aba itself (1 by definition)."""
-        before, self._last = self._last, self.aba()
-        row = Row(quantity, us, us if unit else 0.5 * (before + self._last), note)
+    def add(self, quantity: str, us: float, note: str = "", unit: bool = False,
+            part: bool = False) -> None:
+        """One row; ``unit``: the row is aba itself (1 by definition); ``part``: a share of the
+        row before, measured in the same run, so in the same unit."""
+        if part:
+            aba_us = self.rows[-1].aba_us
+        else:
+            before, self._last = self._last, self.aba()
+            aba_us = us if unit else 0.5 * (before + self._last)
+        row = Row(quantity, us, aba_us, note)
         self.rows.append(row)
         print(f"  {quantity:<62} {us:10.1f} us {row.units:9.1f} aba  {note}", flush=True)
 
@@ -260,8 +266,9 @@ def bench_cosim(dist: Path, t_end: float, table: Table) -> None:
               f"({t_end:g} s in {tm.loop:.2f} s: real-time factor {t_end / tm.loop:.2f})")
     for name, t in tm.fmus.items():
         table.add(f"... of which {name}: doStep + get + set", t.stepping / n * 1e6,
-                  f"(doStep {t.do_step / n * 1e6:.1f}, get {t.get / n * 1e6:.1f}, set {t.set / n * 1e6:.1f} us)")
-    table.add("... of which the master", tm.master / n * 1e6)
+                  f"(doStep {t.do_step / n * 1e6:.1f}, get {t.get / n * 1e6:.1f}, set {t.set / n * 1e6:.1f} us)",
+                  part=True)
+    table.add("... of which the master", tm.master / n * 1e6, part=True)
     table.notes.append("The controller's law runs in its get: its outputs are direct feedthrough, "
                        "computed when first read.")
     t0 = time.perf_counter()

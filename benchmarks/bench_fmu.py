@@ -5,10 +5,10 @@ the same process and the same run ("aba units"): absolute times vary several-fol
 machines and between runs on one machine, their ratios much less. Prints (asserts nothing):
 
 - Pinocchio's ``aba`` and the plant's ``FastDynamics.accel``, default arm;
-- the plant's 1 ms ``fmi2DoStep``, and the cycle a master runs on it (set the inputs, step,
-  read the state);
+- the plant's 1 ms ``fmi2DoStep``, the cycle a master runs on it (set the inputs, step, read
+  the state), and a read of all its outputs alone;
 - the controller's step as the kit's master drives it: set its 35 inputs, read ``u`` (direct
-  feedthrough: the law runs here), ``fmi2DoStep``;
+  feedthrough: the law runs here), ``fmi2DoStep``; and the set of its inputs alone;
 - the closed loop per 1 ms step through the three FMUs under the kit's master (``circle``),
   with the time of each FMU and of the master, and the same loop on the core (no FMI);
 - one FMU, ``fmi2Instantiate`` to the end of ``fmi2ExitInitializationMode``, for each FMU;
@@ -198,6 +198,11 @@ def bench_plant(dist: Path, table: Table) -> None:
         fmu.fmi2GetReal(c, y_vr, n_y, y_val)
 
     table.add(f"plant cycle: set {n_u} inputs, `fmi2DoStep`, get {n_y} outputs", best_us(cycle, repeat=5))
+    outputs = [v.name for v in plant.md.modelVariables if v.causality == "output"]
+    o_vr, n_o, o_val = plant.arrays(outputs)
+    # The FMI read alone: the outputs of a communication point are computed once, then served.
+    table.add(f"plant `fmi2GetReal` of all {n_o} outputs, once computed",
+              best_us(lambda: fmu.fmi2GetReal(c, o_vr, n_o, o_val), repeat=5))
     plant.close()
 
 
@@ -220,6 +225,13 @@ def bench_controller(dist: Path, table: Table) -> None:
         fmu.fmi2DoStep(c, k[0] * 1e-3, 1e-3, 1)
 
     table.add(f"controller step: set {n_in} inputs, get `u`, `fmi2DoStep`", best_us(step, repeat=5))
+
+    def set_inputs():  # the FMI write alone: a new measurement, the outputs only invalidated
+        k[0] += 1
+        in_val[z] = z0 + 1e-6 * (k[0] % 7)
+        fmu.fmi2SetReal(c, in_vr, n_in, in_val)
+
+    table.add(f"controller `fmi2SetReal` of its {n_in} inputs", best_us(set_inputs, repeat=5))
     ctrl.close()
 
 

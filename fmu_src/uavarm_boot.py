@@ -165,6 +165,7 @@ def fmt_time(t):
 _TYPES = {"Real": Real, "Integer": Integer, "String": String}
 _NAN = float("nan")
 _UNKNOWN = object()  # non_finite_input not yet computed for the current inputs
+_PLANS = 256  # distinct value-reference lists whose table lookups a slave keeps
 
 
 class CoreSlave(Fmi2Slave):
@@ -219,6 +220,10 @@ class CoreSlave(Fmi2Slave):
         # paths; registration order is the spec's order, so the position is the spec's too.
         self._real_output_index = {}
         self._real_input_name = {}
+        # A host asks for the same lists of value references at every step: their positions
+        # and names are looked up once per list (tuple of value references -> list).
+        self._get_plans = {}
+        self._set_plans = {}
         for vr, var in self.vars.items():
             if not isinstance(var, Real):
                 continue
@@ -402,15 +407,19 @@ class CoreSlave(Fmi2Slave):
 
     def get_real(self, vrs):
         try:
-            index = self._real_output_index
-            positions = [index[vr] for vr in vrs]
+            key = tuple(vrs)
+            positions = self._get_plans.get(key)
+            if positions is None:
+                index = self._real_output_index
+                positions = [index[vr] for vr in key]
+                if len(self._get_plans) < _PLANS:
+                    self._get_plans[key] = positions
         except (KeyError, TypeError):  # not only outputs: variable by variable
             return self._get(vrs, Real, float, _NAN)
         if not positions:
             return []
         try:
-            y = self._output_values()
-            return [y[i] for i in positions]
+            return list(map(self._output_values().__getitem__, positions))
         except Exception:  # the per-variable path logs each failing reference
             return self._get(vrs, Real, float, _NAN)
 
@@ -426,31 +435,36 @@ class CoreSlave(Fmi2Slave):
 
     def set_real(self, vrs, values):
         try:
-            names = self._real_input_name
-            targets = [names[vr] for vr in vrs]
-        except (KeyError, TypeError):  # not only inputs: variable by variable
-            self._set(vrs, values, Real)
-            return
-        inputs = self._inputs
-        changed = False
-        try:
-            for name, value in zip(targets, values):
-                value = float(value)
-                old = inputs[name]
-                # Outputs are cached on the inputs: any change of the bits (even 0.0 -> -0.0) counts.
-                if not (value == old and math.copysign(1.0, value) == math.copysign(1.0, old)):
-                    inputs[name] = value
-                    changed = True
-                    self._non_finite = _UNKNOWN
+            key = tuple(vrs)
+            targets = self._set_plans.get(key)
+            if targets is None:
+                names = self._real_input_name
+                targets = [names[vr] for vr in key]
+                if len(self._set_plans) < _PLANS:
+                    self._set_plans[key] = targets
+            new = list(map(float, values))
         except Exception:
-            # A value that is no number: redo the call variable by variable, which logs it and
-            # sets the others (those already written compare equal and change nothing).
-            if changed:
-                self._invalidate_after_set()
+            # Not only inputs, or a value that is no number: variable by variable, which logs
+            # each bad reference or value and sets the others (nothing is written yet).
             self._set(vrs, values, Real)
             return
-        if changed:
-            self._invalidate_after_set()
+        if len(new) != len(targets):  # as zip() in the per-variable path: the shorter one counts
+            m = min(len(new), len(targets))
+            new, targets = new[:m], targets[:m]
+        inputs = self._inputs
+        old = list(map(inputs.__getitem__, targets))
+        # Outputs are cached on the inputs: any change of the bits counts, even 0.0 -> -0.0,
+        # and a NaN always counts (it compares unequal, as in _set_input).
+        if new == old:
+            total = sum(new)
+            if total - total == 0.0 and 0.0 not in new:  # no NaN, no infinity, no zero: unchanged
+                return
+            if not any(a != a or (a == 0.0 and math.copysign(1.0, a) != math.copysign(1.0, b))
+                       for a, b in zip(new, old)):
+                return
+        inputs.update(zip(targets, new))
+        self._non_finite = _UNKNOWN
+        self._invalidate_after_set()
 
     def _invalidate_after_set(self):
         try:

@@ -301,3 +301,60 @@ def test_a_non_finite_input_is_seen_after_every_kind_of_set(cls):
     assert any(f"input {names[2]} = nan" in m for _, m in s.messages())
     s.slave._set_fmu_state(saved)  # a state with finite inputs
     assert s.slave.do_step(0.1 + H, H) is True
+
+
+def _bits_of(values):
+    return [(math.isnan(v), v if not math.isnan(v) else 0.0, math.copysign(1.0, v)) for v in values]
+
+
+SET_CASES = {
+    # name: (initial values of u.f, u.tau_x, u.tau_y, then the call's names and values)
+    "all new": ((1.0, 0.0, 2.0), ["u.f", "u.tau_x", "u.tau_y"], [1.5, 0.25, 2.5]),
+    "all the same": ((1.0, 0.0, 2.0), ["u.f", "u.tau_x", "u.tau_y"], [1.0, 0.0, 2.0]),
+    "sign of a zero": ((1.0, 0.0, 2.0), ["u.f", "u.tau_x", "u.tau_y"], [1.0, -0.0, 2.0]),
+    "NaN again": ((1.0, NAN, 2.0), ["u.f", "u.tau_x", "u.tau_y"], [1.0, NAN, 2.0]),
+    "infinity again": ((1.0, math.inf, 2.0), ["u.f", "u.tau_x", "u.tau_y"], [1.0, math.inf, 2.0]),
+    "one name twice, back to its value": ((1.0, 0.0, 2.0), ["u.f", "u.f"], [5.0, 1.0]),
+    "one name twice, the same": ((1.0, 0.0, 2.0), ["u.tau_y", "u.tau_y"], [2.0, 2.0]),
+    "more values than references": ((1.0, 0.0, 2.0), ["u.f"], [3.0, 4.0]),
+    "fewer values than references": ((1.0, 0.0, 2.0), ["u.f", "u.tau_x"], [3.0]),
+    "integers": ((1.0, 0.0, 2.0), ["u.f", "u.tau_y"], [1, 3]),
+}
+
+
+@pytest.mark.parametrize("case", list(SET_CASES), ids=str)
+def test_batched_set_changes_and_invalidates_as_the_per_variable_setters(case):
+    start, names, values = SET_CASES[case]
+    first = ["u.f", "u.tau_x", "u.tau_y"]
+    results = []
+    for batched in (True, False):
+        s = _stepped(Plant)
+        for n, v in zip(first, start):
+            s.slave._set([s.vr[n]], [v], Real)
+        calls = _count_invalidations(s)
+        vrs = [s.vr[n] for n in names]
+        if batched:
+            s.slave.set_real(vrs, values)
+        else:
+            s.slave._set(vrs, values, Real)
+        got = s.slave._get([s.vr[n] for n in first], Real, float, NAN)
+        results.append((_bits_of(got), len(calls) > 0, s.messages()))
+    (bits_b, inval_b, msg_b), (bits_p, inval_p, msg_p) = results
+    assert bits_b == bits_p and msg_b == msg_p == []
+    assert inval_b == inval_p
+    if case in ("all the same", "infinity again", "one name twice, the same"):
+        assert not inval_b
+    else:
+        assert inval_b
+
+
+def test_many_distinct_calls_outgrow_the_plan_cache_and_stay_right():
+    s = _stepped(Ref)
+    outputs = [s.vr[n] for n in s.names("output")]
+    want = _per_variable(s, outputs)
+    rng = random.Random(3)
+    for _ in range(400):  # more distinct value-reference lists than the slave keeps plans for
+        pick = rng.sample(range(len(outputs)), rng.randint(1, 6))
+        assert _same(s.slave.get_real([outputs[i] for i in pick]), [want[i] for i in pick])
+    assert len(s.slave._get_plans) <= 256
+    assert s.messages() == []

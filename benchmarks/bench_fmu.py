@@ -2,7 +2,10 @@
 
 Every figure is also divided by the time of Pinocchio's ``aba`` on the default arm, measured in
 the same process and the same run ("aba units"): absolute times vary several-fold between
-machines and between runs on one machine, their ratios much less. Prints (asserts nothing):
+machines and between runs on one machine, their ratios much less. Times are the CPU time of
+the benchmark's thread (``time.thread_time``), not wall time: on a machine shared with other
+work, the time the thread waits for a core would otherwise count, and differently in every
+row. Prints (asserts nothing):
 
 - Pinocchio's ``aba`` and the plant's ``FastDynamics.accel``, default arm;
 - the plant's 1 ms ``fmi2DoStep``, the cycle a master runs on it (set the inputs, step, read
@@ -51,9 +54,12 @@ JOINTS = (2, 3, 4, 6, 8)
 FMUS = ("UAVARMPlant", "UAVARMReference", "UAVARMController")
 
 
+CLOCK = time.thread_time  # see the module docstring
+
+
 def best_us(fn, repeat: int = 5, budget_s: float = 0.1) -> float:
-    """Best-of-``repeat`` microseconds per call, each repeat timing about ``budget_s``."""
-    timer = timeit.Timer(fn)
+    """Best-of-``repeat`` microseconds (thread CPU time) per call, each repeat about ``budget_s``."""
+    timer = timeit.Timer(fn, timer=CLOCK)
     number, took = timer.autorange()
     number = max(1, int(number * budget_s / max(took, 1e-9)))
     return min(timer.repeat(repeat=repeat, number=number)) / number * 1e6
@@ -155,12 +161,12 @@ class Opened:
 
     def initialize(self) -> float:
         """Instantiate to the end of exitInitializationMode; returns the time it took (s)."""
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         self.fmu.instantiate()
         self.fmu.setupExperiment(startTime=0.0)
         self.fmu.enterInitializationMode()
         self.fmu.exitInitializationMode()
-        return time.perf_counter() - t0
+        return CLOCK() - t0
 
     def arrays(self, names):
         from fmpy.fmi2 import fmi2Real, fmi2ValueReference
@@ -242,12 +248,12 @@ from fmpy.fmi2 import FMU2Slave
 md = read_model_description(sys.argv[1])
 fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(sys.argv[1]),
                 modelIdentifier=md.coSimulation.modelIdentifier, instanceName="bench")
-t0 = time.perf_counter()
+t0 = time.thread_time()
 fmu.instantiate()
 fmu.setupExperiment(startTime=0.0)
 fmu.enterInitializationMode()
 fmu.exitInitializationMode()
-print(time.perf_counter() - t0)
+print(time.thread_time() - t0)
 """
 
 
@@ -269,23 +275,32 @@ def bench_instantiate(dist: Path, table: Table, repeat: int = 3) -> None:
 
 def bench_cosim(dist: Path, t_end: float, table: Table) -> None:
     run = scenario_run("circle", dist, t_end=t_end, output_interval=0.01)
-    res = Master(run.config).run()
+    res = Master(run.config, clock=CLOCK).run()
     if not res.ok:
         raise RuntimeError(f"circle through the FMUs failed: {res.error}")
     tm = res.times
     n = tm.steps
-    table.add("closed loop per 1 ms step, 3 FMUs, kit's master, `circle`", tm.loop / n * 1e6,
-              f"({t_end:g} s in {tm.loop:.2f} s: real-time factor {t_end / tm.loop:.2f})")
+    # The master reads the clock before and after each FMI call: take the readings' own cost
+    # out (half of each call's pair inside the call, the rest in the master's share).
+    reading = best_us(CLOCK, repeat=7) * 1e-6
+    calls = sum(t.calls for t in tm.fmus.values())
+    loop = tm.loop - 2 * calls * reading
+    table.add("closed loop per 1 ms step, 3 FMUs, kit's master, `circle`", loop / n * 1e6,
+              f"({t_end:g} s in {loop:.2f} s of CPU: real-time factor {t_end / loop:.2f}; "
+              f"{calls / n:.1f} FMI calls a step)")
+    inside = 0.0
     for name, t in tm.fmus.items():
-        table.add(f"... of which {name}: doStep + get + set", t.stepping / n * 1e6,
+        share = t.stepping - t.calls * reading
+        inside += share
+        table.add(f"... of which {name}: doStep + get + set", share / n * 1e6,
                   f"(doStep {t.do_step / n * 1e6:.1f}, get {t.get / n * 1e6:.1f}, set {t.set / n * 1e6:.1f} us)",
                   part=True)
-    table.add("... of which the master", tm.master / n * 1e6, part=True)
+    table.add("... of which the master", (loop - inside) / n * 1e6, part=True)
     table.notes.append("The controller's law runs in its get: its outputs are direct feedthrough, "
                        "computed when first read.")
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     core = run_loop(LoopConfig(scenario="circle", t_end=t_end))
-    wall = time.perf_counter() - t0
+    wall = CLOCK() - t0
     if core["error"] is not None:
         raise RuntimeError(f"circle on the core failed: {core['error']}")
     table.add("core loop per step, no FMI, `circle`", wall / round(t_end / 1e-3) * 1e6)
@@ -325,7 +340,7 @@ def bench_joints(table: Table) -> None:
                 model.set_state(state)
             model.step(1e-3, u)
 
-        us = best_us(step, repeat=9, budget_s=0.03)
+        us = best_us(step, repeat=15, budget_s=0.02)
         per_n.append(us)
         table.add(f"plant 1 ms step on the core, n = {n} joints", us)
     slope, offset = np.polyfit(JOINTS, per_n, 1)
@@ -374,8 +389,9 @@ def main(argv=None) -> int:
         bench_instantiate(dist, table)
     bench_joints(table)
     units = [r.aba_us for r in table.rows]
-    table.notes.insert(0, f"aba units = us / aba, with aba timed just before and after each row "
-                          f"({min(units):.2f} to {max(units):.2f} us in this run).")
+    table.notes.insert(0, f"CPU time of the benchmark's thread; aba units = us / aba, with aba timed "
+                          f"just before and after each row ({min(units):.2f} to {max(units):.2f} us in "
+                          f"this run).")
     text = table.markdown()
     print()
     print(text)

@@ -59,12 +59,15 @@ class FmuTimes:
         All ``fmi2DoStep`` calls.
     get, set : float
         All ``fmi2GetReal`` / ``fmi2SetReal`` calls of the exchanges and the recording.
+    calls : int
+        FMI calls timed in the stepping loop (``do_step``, ``get`` and ``set``).
     """
 
     instantiate: float = 0.0
     do_step: float = 0.0
     get: float = 0.0
     set: float = 0.0
+    calls: int = 0
 
     @property
     def stepping(self) -> float:
@@ -376,8 +379,9 @@ class _Exchange:
             get.rec_runs = _runs(pairs, row, addressof(get.buf))
 
 
-def _run_ops(ops, t, recording, pc=_time.perf_counter, move=memmove):
-    """Execute compiled gets and sets at communication point ``t``; see :class:`_Exchange`."""
+def _run_ops(ops, t, recording, pc, move=memmove):
+    """Execute compiled gets and sets at communication point ``t``, timed with the clock
+    ``pc``; see :class:`_Exchange`."""
     for op in ops:
         if op.__class__ is _Get:
             t1 = pc()
@@ -386,6 +390,7 @@ def _run_ops(ops, t, recording, pc=_time.perf_counter, move=memmove):
             except FMICallException as exc:
                 op.slave.failed(exc, "fmi2GetReal", t)
             op.times.get += pc() - t1
+            op.times.calls += 1
             if recording:
                 for args in op.rec_runs:
                     move(*args)
@@ -400,14 +405,25 @@ def _run_ops(ops, t, recording, pc=_time.perf_counter, move=memmove):
             except FMICallException as exc:
                 op.slave.failed(exc, "fmi2SetReal", t)
             op.times.set += pc() - t1
+            op.times.calls += 1
 
 
 class Master:
-    """Runs a :class:`MasterConfig`; see the module docstring."""
+    """Runs a :class:`MasterConfig`; see the module docstring.
 
-    def __init__(self, config: MasterConfig):
+    Parameters
+    ----------
+    config : MasterConfig
+    clock : callable, optional
+        The clock of :class:`RunTimes`, in seconds: ``time.perf_counter`` (default, wall
+        time); ``time.thread_time`` counts only this thread's CPU time, which other processes
+        on a loaded machine do not inflate (each reading costs more, about 0.2 us).
+    """
+
+    def __init__(self, config: MasterConfig, clock=None):
         config.validate()
         self.config = config
+        self.clock = clock if clock is not None else _time.perf_counter
 
     # ------------------------------------------------------------------ public
     def run(self, progress=None) -> RunResult:
@@ -453,18 +469,18 @@ class Master:
             steppers = [(inst.slave, inst.fmu.fmi2DoStep, inst.fmu.component, times.fmus[name])
                         for name, inst in instances.items()]
             row, write = xc.row, (csv_file.write if csv_file is not None else None)
-            pc = _time.perf_counter
+            pc = self.clock
             t_loop = pc()
             for k in range(n + 1):
                 t = t0 + k * h
                 recording = k % every == 0 or k == n
                 zero = k == 0 and cfg.initial_inputs == "zero"
                 if recording and record_first:
-                    _run_ops(xc.zero_reads if zero else xc.pre, t, True)
-                _run_ops(xc.zero_ops if zero else xc.ops, t, recording)
+                    _run_ops(xc.zero_reads if zero else xc.pre, t, True, pc)
+                _run_ops(xc.zero_ops if zero else xc.ops, t, recording, pc)
                 if recording:
                     if not record_first:
-                        _run_ops(xc.zero_reads if zero else xc.post, t, True)
+                        _run_ops(xc.zero_reads if zero else xc.post, t, True, pc)
                     row[0] = t
                     values = row[:]
                     rows.append(values)
@@ -482,6 +498,7 @@ class Master:
                     except FMICallException as exc:
                         slave.failed(exc, "fmi2DoStep", t)
                     tm.do_step += pc() - t1
+                    tm.calls += 1
                 k_done = k + 1
                 if progress is not None:
                     progress(k_done, n)
@@ -489,7 +506,7 @@ class Master:
             error = exc
         finally:
             if t_loop is not None:
-                times.loop = _time.perf_counter() - t_loop
+                times.loop = self.clock() - t_loop
             times.steps = k_done
             if csv_file is not None:
                 csv_file.close()
@@ -530,7 +547,7 @@ class Master:
         by_name = {f.name: f for f in cfg.fmus}
         for name, inst in instances.items():
             md = inst.md
-            t1 = _time.perf_counter()
+            t1 = self.clock()
             inst.slave = LoggedSlave(md, inst.unzip, name, echo=by_name[name].logging)
             inst.slave.instantiate(t0)
             self._call(inst, "fmi2SetupExperiment", t0, inst.fmu.setupExperiment,
@@ -539,7 +556,7 @@ class Master:
             self._call(inst, "fmi2EnterInitializationMode", t0, inst.fmu.enterInitializationMode)
             self._call(inst, "fmi2ExitInitializationMode", t0, inst.fmu.exitInitializationMode)
             inst.slave.initialized = True
-            times.fmus[name].instantiate = _time.perf_counter() - t1
+            times.fmus[name].instantiate = self.clock() - t1
 
     def _set_parameters(self, inst, params, t0):
         for pname, value in params.items():

@@ -143,3 +143,18 @@ def test_run_times_cover_every_fmu_and_the_master(dist):
     assert times.fmus["plant"].set > 0.0 and times.fmus["controller"].set > 0.0
     assert 0.0 < times.master < times.loop <= res.wall_time
     assert times.loop == pytest.approx(times.master + sum(t.stepping for t in times.fmus.values()), rel=1e-12)
+
+
+def test_one_get_and_one_set_per_fmu_and_exchange(dist):
+    """circle: the plant is read, then set once with u, wind and force; the controller set once
+    and read once; the reference only read; rows ride on those reads (no extra get)."""
+    import time
+
+    run = scenario_run("circle", dist, t_end=0.05)
+    res = Master(run.config, clock=time.thread_time).run()
+    assert res.ok, res.error
+    exchanges, steps = 51, 50
+    calls = {name: t.calls for name, t in res.times.fmus.items()}
+    assert calls == {"plant": 2 * exchanges + steps, "reference": exchanges + steps,
+                     "controller": 2 * exchanges + steps}
+    assert 0.0 < res.times.loop < res.wall_time

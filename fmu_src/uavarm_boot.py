@@ -164,15 +164,24 @@ def fmt_time(t):
 
 _TYPES = {"Real": Real, "Integer": Integer, "String": String}
 _NAN = float("nan")
+_UNKNOWN = object()  # non_finite_input not yet computed for the current inputs
+_PLANS = 256  # distinct value-reference lists whose table lookups a slave keeps
 
 
 class CoreSlave(Fmi2Slave):
     """An FMU that adapts one object of the core: variables from an ``FmuSpec``, parameters in
     a parameter dataclass, inputs in a dict, and FMI calls that never raise.
 
-    Subclasses implement the hooks ``_initialize``, ``_step``, ``_output``, ``_capture``,
-    ``_restore`` and ``_invalidate``; the FMI methods of this class call them inside
-    ``try``/``except``.
+    Subclasses implement the hooks ``_initialize``, ``_step``, ``_output_values``,
+    ``_capture``, ``_restore`` and ``_invalidate``; the FMI methods of this class call them
+    inside ``try``/``except``.
+
+    Getters and setters are batched: tables from value reference to position, built once,
+    let ``get_real`` answer a call that reads only outputs from the one vector
+    ``_output_values()`` (computed once per state by the slave) and ``set_real`` write a call
+    that sets only inputs in one pass with at most one ``_invalidate``. Any other call (a
+    parameter, a bad value reference, a wrong type) goes variable by variable, so that one bad
+    value reference is logged alone and does not hide the others.
 
     Parameters
     ----------
@@ -200,11 +209,28 @@ class CoreSlave(Fmi2Slave):
         self.params = params_factory()
         self._input_names = spec.names("input")
         self._inputs = {v.name: float(v.start) for v in spec.variables if v.causality == "input"}
+        self._non_finite = _UNKNOWN  # cache of non_finite_input(), reset when an input changes
         self._failure = None      # message once the instance cannot step any more
         self._initialized = False  # True after exit_initialization_mode
         self._t0 = 0.0
+        self._output_names = spec.names("output")
         for v in spec.variables:
             self._register(v)
+        # value reference -> position in _output_values() / name in _inputs, for the batched
+        # paths; registration order is the spec's order, so the position is the spec's too.
+        self._real_output_index = {}
+        self._real_input_name = {}
+        # A host asks for the same lists of value references at every step: their positions
+        # and names are looked up once per list (tuple of value references -> list).
+        self._get_plans = {}
+        self._set_plans = {}
+        for vr, var in self.vars.items():
+            if not isinstance(var, Real):
+                continue
+            if var.name in self._inputs:
+                self._real_input_name[vr] = var.name
+            elif var.causality == Fmi2Causality.output:
+                self._real_output_index[vr] = self._output_names.index(var.name)
         self.log(f"{spec.model_name} {KIT_VERSION}: core {core.__name__} from {list(core.__path__)[0]}",
                  Fmi2Status.ok)
 
@@ -219,7 +245,8 @@ class CoreSlave(Fmi2Slave):
             setter = lambda x, n=v.name: self._set_input(n, x)  # noqa: E731
             variability = None
         else:
-            getter = lambda n=v.name: self._output(n)  # noqa: E731
+            index = self._output_names.index(v.name)
+            getter = lambda i=index: self._output_values()[i]  # noqa: E731
             setter = lambda x, n=v.name: self._error(f"{n} is an output; it cannot be set")  # noqa: E731
             variability = None
         var = _TYPES[v.kind](v.name, causality=causality, description=v.description,
@@ -264,6 +291,7 @@ class CoreSlave(Fmi2Slave):
         # Outputs are cached on the inputs: any change of the bits (even 0.0 -> -0.0) counts.
         if not (value == old and math.copysign(1.0, value) == math.copysign(1.0, old)):
             self._inputs[name] = value
+            self._non_finite = _UNKNOWN
             self._invalidate()
 
     def param_values(self):
@@ -272,7 +300,10 @@ class CoreSlave(Fmi2Slave):
 
     def non_finite_input(self):
         """The first input whose value is NaN or infinite, or None."""
-        return self._fmi.first_non_finite(self._input_names, self._inputs)
+        # Asked at every step and every output evaluation; the answer changes only with the inputs.
+        if self._non_finite is _UNKNOWN:
+            self._non_finite = self._fmi.first_non_finite(self._input_names, self._inputs)
+        return self._non_finite
 
     # -- hooks -------------------------------------------------------------------------------
 
@@ -284,8 +315,13 @@ class CoreSlave(Fmi2Slave):
         """Advance from ``t`` by ``h`` with finite inputs; return False (after logging) to refuse."""
         raise NotImplementedError
 
-    def _output(self, name):
-        """The value of output ``name`` now (must not raise)."""
+    def _output_values(self):
+        """Every output's value now, as floats in the spec's order of outputs (must not raise).
+
+        Called by every read of an output: a slave computes the list once per state (per
+        communication point, or per input change for direct feedthrough) and returns the
+        cached list until ``_invalidate`` or a step. The caller does not modify it.
+        """
         raise NotImplementedError
 
     def _capture(self):
@@ -342,7 +378,9 @@ class CoreSlave(Fmi2Slave):
     def terminate(self):
         pass
 
-    # Getters and setters: per variable, so that one bad value reference does not hide the others.
+    # Getters and setters. The per-variable paths below serve every call that the batched
+    # get_real / set_real cannot take whole, so that one bad value reference does not hide
+    # the others.
 
     def _get(self, vrs, kind, convert, fallback):
         values = []
@@ -368,7 +406,22 @@ class CoreSlave(Fmi2Slave):
                 self._internal(f"set {kind.__name__} vr={vr} to {value!r}", exc)
 
     def get_real(self, vrs):
-        return self._get(vrs, Real, float, _NAN)
+        try:
+            key = tuple(vrs)
+            positions = self._get_plans.get(key)
+            if positions is None:
+                index = self._real_output_index
+                positions = [index[vr] for vr in key]
+                if len(self._get_plans) < _PLANS:
+                    self._get_plans[key] = positions
+        except (KeyError, TypeError):  # not only outputs: variable by variable
+            return self._get(vrs, Real, float, _NAN)
+        if not positions:
+            return []
+        try:
+            return list(map(self._output_values().__getitem__, positions))
+        except Exception:  # the per-variable path logs each failing reference
+            return self._get(vrs, Real, float, _NAN)
 
     def get_integer(self, vrs):
         return self._get(vrs, Integer, int, 0)
@@ -381,7 +434,43 @@ class CoreSlave(Fmi2Slave):
         return [False for _ in vrs]
 
     def set_real(self, vrs, values):
-        self._set(vrs, values, Real)
+        try:
+            key = tuple(vrs)
+            targets = self._set_plans.get(key)
+            if targets is None:
+                names = self._real_input_name
+                targets = [names[vr] for vr in key]
+                if len(self._set_plans) < _PLANS:
+                    self._set_plans[key] = targets
+            new = list(map(float, values))
+        except Exception:
+            # Not only inputs, or a value that is no number: variable by variable, which logs
+            # each bad reference or value and sets the others (nothing is written yet).
+            self._set(vrs, values, Real)
+            return
+        if len(new) != len(targets):  # as zip() in the per-variable path: the shorter one counts
+            m = min(len(new), len(targets))
+            new, targets = new[:m], targets[:m]
+        inputs = self._inputs
+        old = list(map(inputs.__getitem__, targets))
+        # Outputs are cached on the inputs: any change of the bits counts, even 0.0 -> -0.0,
+        # and a NaN always counts (it compares unequal, as in _set_input).
+        if new == old:
+            total = sum(new)
+            if total - total == 0.0 and 0.0 not in new:  # no NaN, no infinity, no zero: unchanged
+                return
+            if not any(a != a or (a == 0.0 and math.copysign(1.0, a) != math.copysign(1.0, b))
+                       for a, b in zip(new, old)):
+                return
+        inputs.update(zip(targets, new))
+        self._non_finite = _UNKNOWN
+        self._invalidate_after_set()
+
+    def _invalidate_after_set(self):
+        try:
+            self._invalidate()
+        except Exception as exc:
+            self._internal("set Real (invalidating the outputs)", exc)
 
     def set_integer(self, vrs, values):
         self._set(vrs, values, Integer)
@@ -421,6 +510,7 @@ class CoreSlave(Fmi2Slave):
                 return
             self.params = self._fmi.params_from_values(self._params_factory, state["params"])
             self._inputs = {name: float(state["inputs"][name]) for name in self._input_names}
+            self._non_finite = _UNKNOWN
             self._failure = state["failure"]
             self._initialized = bool(state["initialized"])
             self._t0 = float(state["t0"])

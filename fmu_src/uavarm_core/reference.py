@@ -834,6 +834,8 @@ class ReferenceGenerator:
 
     def _disturbances(self, t: float) -> list[float]:
         """``[wind (3), force (3)]`` at ``t``."""
+        if self._gust is None and self._force is None:  # most scenarios: nothing to evaluate
+            return [0.0] * 6
         out = [0.0] * 6
         if self._gust is not None:
             t0, rise, hold, fall, amp = self._gust
@@ -858,7 +860,11 @@ class ReferenceGenerator:
         ndarray, shape (24,)
             Values ordered as :data:`REF_OUTPUTS` (units in :data:`REF_OUTPUT_INFO`).
         """
-        return np.array(self._pose(t) + self._disturbances(t))
+        return np.array(self.sample_list(t))
+
+    def sample_list(self, t: float) -> list[float]:
+        """:meth:`sample_vector` as a list of 24 plain floats (the FMU's outputs; no numpy)."""
+        return self._pose(t) + self._disturbances(t)
 
     def sample(self, t: float) -> RefSample:
         """The reference at time ``t`` (s) as a :class:`RefSample` of (3,) arrays."""

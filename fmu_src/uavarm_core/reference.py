@@ -78,6 +78,8 @@ GustDirection = _vec("GustDirection", _XYZ, (0.0, 1.0, 0.0), "1",
                      "tower gust direction in W (normalised)")
 ForceDirection = _vec("ForceDirection", _XYZ, (1.0, 0.0, 0.0), "1",
                       "external force direction in W (normalised)")
+SteadyWind = _vec("SteadyWind", _XYZ, (0.0, 0.0, 0.0), "m/s",
+                  "steady wind velocity in W, added to the scenario's own wind")
 
 
 @dataclass
@@ -191,6 +193,16 @@ class ForceParams:
 
 
 @dataclass
+class WindParams:
+    """A steady wind in every scenario (default calm), on top of the tower's gust.
+
+    It lets a study vary the wind of any scenario, e.g. ``reference.wind.steady.x``.
+    """
+
+    steady: SteadyWind = group(SteadyWind)
+
+
+@dataclass
 class ReferenceParams:
     """All parameters of the UAVARMReference FMU (flattened dotted names are FMU names)."""
 
@@ -204,6 +216,7 @@ class ReferenceParams:
     tower: TowerParams = group(TowerParams)
     waypoints: WaypointParams = group(WaypointParams)
     force: ForceParams = group(ForceParams)
+    wind: WindParams = group(WindParams)
 
 
 # --------------------------------------------------------------------------------------------
@@ -768,7 +781,11 @@ class ReferenceGenerator:
             self._pose = self._knots
             self.t_last = self._knots.times[-1]
 
-        # Wind: only the tower scenario has a gust, timed relative to reaching the bulb.
+        # Wind: a steady part in every scenario (None when calm, so that a calm run adds
+        # nothing and stays bit-identical to a run without it), and only the tower scenario
+        # has a gust, timed relative to reaching the bulb.
+        w = params.wind.steady
+        self._steady_wind = (w.x, w.y, w.z) if (w.x, w.y, w.z) != (0.0, 0.0, 0.0) else None
         self._gust = None
         if sid == _TOWER and params.tower.gust.speed != 0.0:
             tw, g = params.tower, params.tower.gust
@@ -831,6 +848,8 @@ class ReferenceGenerator:
             t0, rise, hold, fall, amp = self._gust
             w = pulse(t, t0, rise, hold, fall)
             out[0:3] = [w * a for a in amp]
+        if self._steady_wind is not None:
+            out[0:3] = [s + g for s, g in zip(self._steady_wind, out[0:3])]
         if self._force is not None:
             t0, rise, hold, fall, amp = self._force
             w = pulse(t, t0, rise, hold, fall)

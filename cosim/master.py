@@ -28,8 +28,8 @@ from .config import GAUSS_SEIDEL, JACOBI, ConfigError, MasterConfig
 from .instance import STATUS_LABELS, LoggedSlave, MasterError
 from .values import fmi_value
 
-__all__ = ["AlgebraicLoopError", "Master", "MasterError", "RunResult", "STATUS_LABELS",
-           "connect_by_name", "exchange_plan"]
+__all__ = ["AlgebraicLoopError", "Master", "MasterError", "MasterSession", "RunResult",
+           "STATUS_LABELS", "connect_by_name", "exchange_plan"]
 
 
 class AlgebraicLoopError(ConfigError):
@@ -169,7 +169,7 @@ class Master:
         columns: list[str] = []
         try:
             for f in cfg.fmus:
-                instances[f.name] = _load(f)
+                instances[f.name] = self._load_instance(f)
             connections = [(_split(a, instances), _split(b, instances)) for a, b in cfg.connections]
             self._check_connections(instances, connections)
             ext = [(_split(s.target, instances), s) for s in cfg.inputs]
@@ -223,6 +223,16 @@ class Master:
 
     # ------------------------------------------------------------------ setup
     @staticmethod
+    def _load_instance(cfg_fmu) -> _Instance:
+        return _load(cfg_fmu)
+
+    @staticmethod
+    def _open_slave(inst: _Instance, cfg_fmu, t0: float) -> None:
+        """A new instance (fmi2Instantiate), ready for fmi2SetupExperiment."""
+        inst.slave = LoggedSlave(inst.md, inst.unzip, inst.name, echo=cfg_fmu.logging)
+        inst.slave.instantiate(t0)
+
+    @staticmethod
     def _check_connections(instances, connections):
         seen = {}
         for (s, o), (d, i) in connections:
@@ -267,9 +277,7 @@ class Master:
         cfg = self.config
         by_name = {f.name: f for f in cfg.fmus}
         for name, inst in instances.items():
-            md = inst.md
-            inst.slave = LoggedSlave(md, inst.unzip, name, echo=by_name[name].logging)
-            inst.slave.instantiate(t0)
+            self._open_slave(inst, by_name[name], t0)
             self._call(inst, "fmi2SetupExperiment", t0, inst.fmu.setupExperiment,
                        startTime=t0, stopTime=cfg.stop_time)
             self._set_parameters(inst, by_name[name].parameters, t0)
@@ -341,6 +349,84 @@ class Master:
             for j, c in enumerate(columns):
                 arr[c] = flat[:, j]
         return arr
+
+
+class MasterSession:
+    """FMUs extracted and instantiated once, then run with many configurations.
+
+    A sweep runs one scenario hundreds of times with other parameter values; instantiating
+    the three FMUs costs much more than a short run. :meth:`run` takes a configuration of the
+    same FMU files (by instance name) and, for an instance it holds already, calls
+    ``fmi2Terminate`` and ``fmi2Reset`` instead of ``fmi2FreeInstance`` and
+    ``fmi2Instantiate``; the FMI 2.0 standard makes a reset instance equal to a new one, and
+    parameters, setup and initialization then follow exactly as in :class:`Master`, so a run
+    gives what ``Master(config).run()`` gives (``tests/test_sweep.py`` holds them bit for bit).
+
+    An instance whose ``fmi2Instantiate`` failed is instantiated anew on the next run.
+    :meth:`close` (or leaving a ``with`` block) frees every instance and temporary folder.
+    """
+
+    def __init__(self):
+        self._held: dict[tuple, _Instance] = {}
+
+    def run(self, config: MasterConfig, progress=None) -> RunResult:
+        """:meth:`Master.run` of ``config``, on the instances this session holds."""
+        return _SessionMaster(config, self).run(progress=progress)
+
+    def _instance(self, cfg_fmu) -> _Instance:
+        path = Path(cfg_fmu.path).resolve()
+        key = (cfg_fmu.name, str(path), path.stat().st_mtime_ns)
+        inst = self._held.get(key)
+        if inst is None:
+            for old in [k for k in self._held if k[0] == cfg_fmu.name]:
+                Master._release({old: self._held.pop(old)})  # a rebuilt or other FMU file
+            inst = self._held[key] = _load(cfg_fmu)
+        return inst
+
+    def close(self) -> None:
+        """Free every instance and remove the extracted FMUs (safe to call twice)."""
+        held, self._held = self._held, {}
+        Master._release(held)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class _SessionMaster(Master):
+    """:class:`Master` on the instances of a :class:`MasterSession`."""
+
+    def __init__(self, config: MasterConfig, session: MasterSession):
+        super().__init__(config)
+        self._session = session
+
+    def _load_instance(self, cfg_fmu) -> _Instance:
+        return self._session._instance(cfg_fmu)
+
+    @staticmethod
+    def _open_slave(inst: _Instance, cfg_fmu, t0: float) -> None:
+        slave = inst.slave
+        if slave is None or not slave.instantiated:
+            Master._open_slave(inst, cfg_fmu, t0)
+            return
+        try:
+            if slave.initialized:
+                slave.call("fmi2Terminate", t0, slave.fmu.terminate)
+            slave.initialized = False
+            slave.call("fmi2Reset", t0, slave.fmu.reset)
+        except MasterError:
+            # An instance that cannot be reset is replaced, so the run does not inherit it.
+            slave.release()
+            Master._open_slave(inst, cfg_fmu, t0)
+            return
+        slave.log.clear()  # the last run's messages must not appear in this run's errors
+        slave.echo = cfg_fmu.logging
+
+    @staticmethod
+    def _release(instances) -> None:
+        pass  # the session keeps them for the next run
 
 
 def connect_by_name(instances: dict[str, Path | str]) -> list[tuple[str, str]]:

@@ -1,4 +1,4 @@
-"""The ``uavarm`` command line: build, list, run, validate, check-steps, demo."""
+"""The ``uavarm`` command line: build, list, run, sweep, validate, check-steps, demo."""
 from __future__ import annotations
 
 import argparse
@@ -151,6 +151,46 @@ def cmd_demo(args) -> int:
     return 0 if result.ok else 1
 
 
+def cmd_sweep(args) -> int:
+    _ensure_core_on_path()
+    from .sweep import Study, SweepError, run_sweep
+
+    if args.spec is not None:
+        if args.scenario is not None:
+            raise SweepError("give a SCENARIO or --spec FILE, not both")
+        study = Study.from_toml(args.spec)
+    elif args.scenario is None:
+        raise SweepError("give a SCENARIO (see uavarm list) or --spec FILE")
+    else:
+        study = Study(args.scenario)
+    if args.vary:
+        vary = {}
+        for item in args.vary:
+            name, sep, dist = item.partition("=")
+            if not sep or not name or not dist:
+                raise SweepError(f"--vary {item!r}: expected NAME=DIST, e.g. plant.payload.m=uniform:0:0.3")
+            vary[name.strip()] = dist.strip()
+        study.vary = vary
+    # Options given on the command line win over the spec file's.
+    for opt in ("samples", "mode", "t_end", "seed", "sampling", "engine", "workers", "scheduler",
+                "out"):
+        value = getattr(args, opt)
+        if value is not None:
+            setattr(study, opt, value)
+    if args.pass_ is not None:
+        study.pass_ = args.pass_
+    try:
+        result = run_sweep(study, dist=Path(args.dist), resume=args.resume,
+                           progress=not args.no_progress, plots=not args.no_plots)
+    except KeyboardInterrupt:  # while the cluster starts
+        return 130
+    print(result.summary)
+    print(f"  {result.ran} samples run in {result.wall_time:.1f} s; results in {result.folder}")
+    if result.interrupted:
+        return 130
+    return 0 if result.complete else 1
+
+
 def cmd_validate(args) -> int:
     from .validate import validate_dist
 
@@ -181,6 +221,29 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--algorithm", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
     r.add_argument("--no-plots", action="store_true", help="write the CSV only")
     r.add_argument("--gif", action="store_true", help="also write an animation of the run")
+    w = sub.add_parser("sweep", help="Monte-Carlo or grid study of a scenario on Dask (see uavarm sweep -h)",
+                       description="Run a scenario many times with parameters drawn at random or on a "
+                                   "grid, on a Dask cluster; one row per sample in OUT/samples.csv.")
+    w.add_argument("scenario", nargs="?", help="scenario name (uavarm list)")
+    w.add_argument("--spec", help="TOML file of the study (the same fields as the options)")
+    w.add_argument("--samples", type=int, help="random draws per grid point (default 1)")
+    w.add_argument("--vary", action="append", metavar="NAME=DIST",
+                   help="FMU parameter and its distribution: uniform:LO:HI, normal:MU:SIGMA, "
+                        "choice:A,B,C or grid:LO:HI:N (repeatable), e.g. plant.payload.m=uniform:0:0.3")
+    w.add_argument("--mode", choices=["coordinated", "paper", "decoupled"])
+    w.add_argument("--t-end", type=float, help="run time [s] (default: the scenario's)")
+    w.add_argument("--seed", type=int, help="seed of the random draws (default 0)")
+    w.add_argument("--sampling", choices=["random", "lhs"], help="random draws or a Latin hypercube")
+    where = w.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, help="worker processes of a local cluster (default: one per core)")
+    where.add_argument("--scheduler", metavar="ADDRESS", help="join a running Dask cluster, e.g. tcp://host:8786")
+    w.add_argument("--engine", choices=["fmu", "core"], help="the built FMUs (default) or the pure core loop")
+    w.add_argument("--out", help="results folder (default: results/sweep_SCENARIO_MODE)")
+    w.add_argument("--resume", action="store_true", help="run only the samples missing from OUT/samples.csv")
+    w.add_argument("--pass", dest="pass_", metavar="CRITERION",
+                   help='pass criterion for the summary and the pass/fail map, e.g. "pos_rmse<0.005"')
+    w.add_argument("--no-plots", action="store_true", help="write the rows and the summary only")
+    w.add_argument("--no-progress", action="store_true", help="no progress bar")
     sub.add_parser("validate", help="check every shipped FMU")
     sub.add_parser("check-steps", help="step-consistency check of an FMU (see uavarm check-steps -h)",
                    add_help=False)
@@ -197,7 +260,7 @@ def main(argv=None) -> int:
         return cmd_check_steps(argv[i + 1:])
     args = build_parser().parse_args(argv)
     handlers = {"build": cmd_build, "list": cmd_list, "run": cmd_run, "validate": cmd_validate,
-                "demo": cmd_demo}
+                "demo": cmd_demo, "sweep": cmd_sweep}
     try:
         return handlers[args.command](args)
     except (ValueError, FileNotFoundError) as exc:

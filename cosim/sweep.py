@@ -568,11 +568,41 @@ def evaluate_sample(study: Study, sample: Sample, dist: Optional[Path] = None, s
             "wall_time": time.perf_counter() - t0, "worker": worker}
 
 
+# One session per FMU set in a worker process, for the life of the process. A plugin can be
+# registered again (the next study on the same cluster) while a task of the last study still
+# runs: Dask then tears the old plugin down and sets the new one up, and if either freed or
+# rewrote the FMUs under the running task, the worker would crash.
+_WORKER_SESSIONS: dict = {}
+
+
+def _worker_session(digest: str):
+    from .master import MasterSession
+
+    if not _WORKER_SESSIONS:
+        import atexit
+        from multiprocessing import util
+
+        atexit.register(_close_worker_sessions)
+        # a worker started by a nanny is a multiprocessing child, which skips atexit
+        util.Finalize(None, _close_worker_sessions, exitpriority=10)
+    return _WORKER_SESSIONS.setdefault(digest, MasterSession())
+
+
+def _close_worker_sessions() -> None:
+    while _WORKER_SESSIONS:
+        _, session = _WORKER_SESSIONS.popitem()
+        try:
+            session.close()
+        except Exception:  # at exit, nothing is left to report to
+            pass
+
+
 class FmuShipment(WorkerPlugin):
     """The FMU files, carried to every worker (also to those that join or restart later).
 
-    On a worker the files go to a folder of its own, so nothing is assumed of a shared disk, and
-    the worker keeps one :class:`cosim.master.MasterSession` that every sample reuses.
+    On a worker the files go to a folder of the worker's own (nothing is assumed of a shared
+    disk) and one :class:`cosim.master.MasterSession` per FMU set serves every sample the
+    worker runs, for as long as the worker process lives.
 
     Parameters
     ----------
@@ -597,20 +627,22 @@ class FmuShipment(WorkerPlugin):
         return cls({p.name: p.read_bytes() for p in fmu_paths(Path(dist)).values()})
 
     def setup(self, worker=None):
-        from .master import MasterSession
-
         base = Path(worker.local_directory) if worker is not None else Path.cwd()
         self.dist = base / self.name
         self.dist.mkdir(parents=True, exist_ok=True)
         for name, data in self.fmus.items():
-            (self.dist / name).write_bytes(data)
-        self.session = MasterSession()
+            target = self.dist / name
+            if target.is_file() and target.read_bytes() == data:
+                continue  # in use by the session: keep the file (and its mtime) as it is
+            tmp = target.with_suffix(".part")
+            tmp.write_bytes(data)
+            os.replace(tmp, target)  # a new file, never one rewritten under a running FMU
+        self.session = _worker_session(self.digest)
 
     def teardown(self, worker=None):
-        if self.session is not None:
-            self.session.close()
-        if self.dist is not None:
-            shutil.rmtree(self.dist, ignore_errors=True)
+        # The session and the files stay: see _WORKER_SESSIONS. Dask removes the worker's
+        # folder when the worker closes, and the session closes when the process exits.
+        self.session = None
 
 
 def _sample_task(study: Study, sample: Sample, plugin_name: Optional[str]) -> dict:
@@ -622,9 +654,9 @@ def _sample_task(study: Study, sample: Sample, plugin_name: Optional[str]) -> di
         return evaluate_sample(study, sample, worker=worker.address)
     plugin = worker.plugins.get(plugin_name)
     if plugin is None or plugin.session is None:
-        row = evaluate_sample(study, sample, worker=worker.address)
-        row.update(_failed(f"worker {worker.address} has no FMUs (plugin {plugin_name} missing)"))
-        return row
+        return {"sample": sample.id, "seed": sample.seed, **sample.values,
+                **_failed(f"worker {worker.address} has no FMUs (worker plugin {plugin_name} "
+                          "missing)"), "wall_time": 0.0, "worker": worker.address}
     return evaluate_sample(study, sample, plugin.dist, plugin.session, worker=worker.address)
 
 
@@ -1037,6 +1069,7 @@ def run_sweep(study: Study, *, dist: Optional[Path] = None, resume: bool = False
     interrupted = False
     dashboard = None
     bar = None
+    futures = []
     try:
         if client is None:
             if study.scheduler:
@@ -1078,6 +1111,8 @@ def run_sweep(study: Study, *, dist: Optional[Path] = None, resume: bool = False
                 on_row(row)
     except KeyboardInterrupt:
         interrupted = True
+        if futures:
+            client.cancel(futures)
     finally:
         writer.close()
         if bar is not None:

@@ -185,7 +185,8 @@ def cmd_sweep(args) -> int:
     except KeyboardInterrupt:  # while the cluster starts
         return 130
     print(result.summary)
-    print(f"  {result.ran} samples run in {result.wall_time:.1f} s; results in {result.folder}")
+    print(f"  {result.ran} samples run in {result.wall_time:.1f} s ({result.throughput:.1f} samples/min "
+          f"once the cluster was up); results in {result.folder}")
     if result.interrupted:
         return 130
     return 0 if result.complete else 1

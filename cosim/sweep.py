@@ -25,7 +25,6 @@ import math
 import operator
 import os
 import re
-import shutil
 import statistics
 import sys
 import time
@@ -976,6 +975,13 @@ class SweepResult:
     dashboard: Optional[str] = None
     wall_time: float = 0.0
     plots: list = field(default_factory=list)
+    run_time: float = math.nan
+
+    @property
+    def throughput(self) -> float:
+        """Samples per minute, from submitting the first sample to the last row (the cluster's
+        start left out, the workers' first instantiation of the FMUs counted)."""
+        return 60.0 * self.ran / self.run_time if self.ran and self.run_time > 0 else math.nan
 
     @property
     def complete(self) -> bool:
@@ -995,6 +1001,27 @@ def _default_workers() -> int:
         return len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         return os.cpu_count() or 1
+
+
+def _local_cluster(n_workers: int):
+    """A LocalCluster of ``n_workers`` single-threaded worker processes that ignore Ctrl-C.
+
+    Ctrl-C reaches every process of the terminal's process group. The workers inherit an
+    ignored SIGINT, so that the client alone stops the sweep (keeping its rows) and then closes
+    the cluster in order, instead of every worker dying with a traceback.
+    """
+    import signal
+    import threading
+
+    from distributed import LocalCluster
+
+    in_main = threading.current_thread() is threading.main_thread()
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main else None
+    try:
+        return LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True)
+    finally:
+        if in_main:
+            signal.signal(signal.SIGINT, old)
 
 
 def _prepare_folder(study: Study, folder: Path, resume: bool, dist: Optional[Path]) -> list[dict]:
@@ -1051,7 +1078,7 @@ def run_sweep(study: Study, *, dist: Optional[Path] = None, resume: bool = False
     """
     study.validate()
     _require_dask()
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, as_completed
 
     t_wall = time.perf_counter()
     folder = study.folder
@@ -1070,13 +1097,13 @@ def run_sweep(study: Study, *, dist: Optional[Path] = None, resume: bool = False
     dashboard = None
     bar = None
     futures = []
+    t_submit = t_last = math.nan
     try:
         if client is None:
             if study.scheduler:
                 own_client = client = Client(study.scheduler)
             else:
-                n = int(study.workers or _default_workers())
-                cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True)
+                cluster = _local_cluster(int(study.workers or _default_workers()))
                 own_client = client = Client(cluster)
         services = client.scheduler_info().get("services", {})
         if "dashboard" in services:
@@ -1087,6 +1114,7 @@ def run_sweep(study: Study, *, dist: Optional[Path] = None, resume: bool = False
             shipment = FmuShipment.from_folder(Path(dist))
             client.register_plugin(shipment, name=shipment.name)
             plugin_name = shipment.name
+        t_submit = time.perf_counter()
         futures = [client.submit(_sample_task, study, s, plugin_name, pure=False,
                                  key=f"uavarm-sweep-{study.key()}-{s.id}") for s in todo]
         by_key = {f.key: s for f, s in zip(futures, todo)}
@@ -1107,6 +1135,7 @@ def run_sweep(study: Study, *, dist: Optional[Path] = None, resume: bool = False
             rows.append(row)
             if bar is not None:
                 bar.update(1)
+            t_last = time.perf_counter()
             if on_row is not None:
                 on_row(row)
     except KeyboardInterrupt:
@@ -1130,4 +1159,4 @@ def run_sweep(study: Study, *, dist: Optional[Path] = None, resume: bool = False
     (folder / "summary.txt").write_text(summary + "\n", encoding="utf-8")
     written = write_plots(study, rows, folder) if plots and rows else []
     return SweepResult(study, folder, rows, summary, len(rows) - len(done), interrupted, dashboard,
-                       time.perf_counter() - t_wall, written)
+                       time.perf_counter() - t_wall, written, t_last - t_submit)

@@ -19,7 +19,7 @@ import pytest
 
 from cosim.master import Master, MasterSession
 from cosim.scenarios import scenario_run
-from cosim.sweep import (METRICS, Choice, Grid, Normal, Sample, Study, SweepError, Uniform,
+from cosim.sweep import (METRICS, Choice, Normal, Sample, Study, SweepError, Uniform,
                          draw_samples, evaluate_sample, parse_distribution, parse_pass, passes,
                          read_rows, run_sweep, summarize)
 from uavarm_core.paramtools import set_param
@@ -331,24 +331,28 @@ def test_a_worker_killed_mid_sweep_loses_no_sample(clean, dist, tmp_path):
 
     killed = {}
 
-    def kill_the_other_worker(row):
+    def kill_a_busy_worker(row):
         if killed:
             return
         pids = client.run(os.getpid)
-        # the worker that did not just finish is in the middle of a sample
-        address = next(a for a in pids if a != row["worker"])
+        busy = {a: keys for a, keys in client.processing().items() if keys}
+        # rather the worker that did not just finish: it is in the middle of a sample
+        address = next((a for a in busy if a != row["worker"]), next(iter(busy)))
         os.kill(pids[address], signal.SIGKILL)
-        killed.update(address=address, pid=pids[address])
+        killed.update(address=address, pid=pids[address],
+                      samples=[int(str(k).rsplit("-", 1)[1]) for k in busy[address]])
 
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster, \
             Client(cluster) as client:
         res = run_sweep(_study(tmp_path, "killed"), dist=dist, client=client, progress=False,
-                        plots=False, on_row=kill_the_other_worker)
-    assert killed, "no worker was killed"
+                        plots=False, on_row=kill_a_busy_worker)
+    assert killed and killed["samples"], "no busy worker was killed"
     with pytest.raises(ProcessLookupError):
         os.kill(killed["pid"], 0)
     assert res.complete and all(r["status"] == "ok" for r in res.rows)
     assert _outcome(res.rows) == _outcome(clean[0].rows)
+    # what the killed worker held was run again elsewhere (or by its restarted process)
+    assert all(res.rows[k]["worker"] != killed["address"] for k in killed["samples"])
 
 
 def test_the_command_line_runs_a_spec_with_a_failing_sample_and_draws_the_pass_map(dist, tmp_path):

@@ -179,6 +179,10 @@ def cmd_sweep(args) -> int:
             setattr(study, opt, value)
     if args.pass_ is not None:
         study.pass_ = args.pass_
+    if args.workers is not None:  # where to run, given here, replaces the spec's choice
+        study.scheduler = None
+    if args.scheduler is not None:
+        study.workers = None
     try:
         result = run_sweep(study, dist=Path(args.dist), resume=args.resume,
                            progress=not args.no_progress, plots=not args.no_plots)

@@ -850,20 +850,27 @@ def _pass_grid(study: Study, rows, criteria):
 def _pass_table(grid, criteria) -> list[str]:
     xname, yname, xs, ys, frac, worst = grid
     metric = criteria[0][0]
-    lines = [f"  pass map: rows {yname}, columns {xname}; cells {metric} "
-             f"({'worst of the cell'}), * = fails"]
-    lines.append("  " + f"{'':>10}" + "".join(f"{x:>11.4g}" for x in xs))
+    scale, unit = _display_unit(metric)
+    lines = [f"  pass map: rows {yname}, columns {xname}; cells: {metric} [{unit}], the worst "
+             f"sample of the cell; * = does not pass"]
+    lines.append("  " + f"{'':>10}" + "".join(f"{x:>10.4g}" for x in xs))
     for j, y in enumerate(ys):
         cells = []
         for i in range(len(xs)):
             if np.isnan(frac[j, i]):
-                cells.append(f"{'-':>11}")
+                cells.append(f"{'-':>10}")
             else:
-                mark = "" if frac[j, i] == 1.0 else "*"
-                value = "failed" if np.isnan(worst[j, i]) else f"{worst[j, i]:.4g}"
-                cells.append(f"{value + mark:>11}")
+                mark = " " if frac[j, i] == 1.0 else "*"
+                value = "failed" if np.isnan(worst[j, i]) else f"{worst[j, i] * scale:.3g}"
+                cells.append(f"{value + mark:>10}")
         lines.append("  " + f"{y:>10.4g}" + "".join(cells))
     return lines
+
+
+def _display_unit(metric: str) -> tuple[float, str]:
+    """Scale and unit to show a metric in: mm for lengths, deg for angles."""
+    unit = METRICS[metric][0]
+    return {"m": (1e3, "mm"), "rad": (180.0 / math.pi, "deg")}.get(unit, (1.0, unit))
 
 
 def write_plots(study: Study, rows: list[dict], folder: Path) -> list[Path]:
@@ -939,8 +946,7 @@ def plot_pass_map(grid, criteria, path: Path) -> Path:
     cmap = ListedColormap(["#d9534f", "#f0ad4e", "#5cb85c"])
     shown = np.where(np.isnan(frac), np.nan, np.where(frac == 1.0, 2, np.where(frac > 0, 1, 0)))
     ax.imshow(shown, cmap=cmap, vmin=0, vmax=2, origin="lower", aspect="auto")
-    unit = METRICS[metric][0]
-    scale, shown_unit = (1e3, "mm") if unit == "m" else (1.0, unit)
+    scale, shown_unit = _display_unit(metric)
     for j in range(len(ys)):
         for i in range(len(xs)):
             if not np.isnan(frac[j, i]):

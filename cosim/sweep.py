@@ -195,6 +195,19 @@ def _known_parameters() -> dict[str, set]:
             "reference": {p.name for p in iter_params(ReferenceParams())}}
 
 
+def parameter_label(name: str) -> str:
+    """``"plant.payload.m [kg]"``: a varied parameter with its unit, for plot axes."""
+    from uavarm_core.controller import ControllerParams
+    from uavarm_core.params import PlantParams
+    from uavarm_core.paramtools import iter_params
+    from uavarm_core.reference import ReferenceParams
+
+    inst, _, param = name.partition(".")
+    tree = {"plant": PlantParams, "controller": ControllerParams, "reference": ReferenceParams}.get(inst)
+    unit = next((p.unit for p in iter_params(tree()) if p.name == param), None) if tree else None
+    return f"{name} [{unit}]" if unit and unit != "1" else name
+
+
 def check_parameter_name(name: str) -> None:
     """Refuse a ``--vary`` name that no FMU has, as ``--set`` would (with a hint)."""
     inst, _, param = name.partition(".")
@@ -916,7 +929,7 @@ def write_plots(study: Study, rows: list[dict], folder: Path) -> list[Path]:
                 if j == 0:
                     ax.set_ylabel(f"{m}\n[{METRICS[m][0]}]", fontsize=8)
                 if i == len(metrics) - 1:
-                    ax.set_xlabel(n, fontsize=8)
+                    ax.set_xlabel(parameter_label(n), fontsize=8)
                 ax.tick_params(labelsize=7)
         fig.tight_layout()
         written.append(folder / "scatter.png")
@@ -954,8 +967,8 @@ def plot_pass_map(grid, criteria, path: Path) -> Path:
                 ax.text(i, j, text, ha="center", va="center", fontsize=8)
     ax.set_xticks(range(len(xs)), [f"{x:g}" for x in xs])
     ax.set_yticks(range(len(ys)), [f"{y:g}" for y in ys])
-    ax.set_xlabel(xname)
-    ax.set_ylabel(yname)
+    ax.set_xlabel(parameter_label(xname))
+    ax.set_ylabel(parameter_label(yname))
     crit = " and ".join(f"{m} {o} {v:g}" for m, o, v in criteria)
     ax.set_title(f"pass: {crit}\ncells: {metric} [{shown_unit}]", fontsize=9)
     fig.tight_layout()

@@ -1,0 +1,225 @@
+"""One sample, as a worker runs it: the FMUs shipped in a worker plugin, one reused master
+session per worker process, and the row of metrics."""
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import re
+import time
+from pathlib import Path
+from typing import Optional
+
+try:  # the sweep's extra; without it everything but running a study still works
+    from distributed import WorkerPlugin
+except ImportError:  # pragma: no cover - exercised only without the extra
+    WorkerPlugin = object
+
+from .study import FMU_INSTANCES, METRICS, STATUS_FAILED, STATUS_OK, Sample, Study
+
+
+# ---------------------------------------------------------------------------------------------
+# One sample (runs on a worker)
+# ---------------------------------------------------------------------------------------------
+
+# What the metrics need; recording only these keeps the run lean (outputs are computed when
+# read, so reading fewer changes nothing but the time).
+_RECORD = ([f"plant.ee.p.{c}" for c in "xyz"]
+           + [f"plant.ee.euler.{c}" for c in ("phi", "theta", "psi")]
+           + [f"plant.rotor.f{i}" for i in range(1, 5)]
+           + [f"reference.ref.p.{c}" for c in "xyz"]
+           + [f"reference.ref.euler.{c}" for c in ("phi", "theta", "psi")]
+           + ["controller.lyapunov.V"])
+
+_START_VALUES: dict = {}
+
+
+def _start_value(path: Path, name: str) -> float:
+    from fmpy import read_model_description
+
+    key = (str(path), Path(path).stat().st_mtime_ns)
+    if key not in _START_VALUES:
+        md = read_model_description(str(path))
+        _START_VALUES[key] = {v.name: v.start for v in md.modelVariables}
+    return float(_START_VALUES[key][name])
+
+
+def _failed(message: str, fail_time=math.nan) -> dict:
+    return {**{m: math.nan for m in METRICS}, "status": STATUS_FAILED, "message": message,
+            "fail_time": float(fail_time)}
+
+
+def _fmu_sample(study: Study, sample: Sample, dist: Path, session) -> dict:
+    from ..metrics import ee_metrics
+    from ..scenarios import scenario_run
+
+    run = scenario_run(study.scenario, dist, mode=study.mode, t_end=study.t_end,
+                       overrides=sample.sets())
+    run.config.record = list(_RECORD)
+    result = session.run(run.config)
+    if not result.ok:
+        first = str(result.error).splitlines()
+        log = [line.strip() for line in first[1:] if line.strip() and "FMU log" not in line]
+        message = first[0] + (f" | {log[-1]}" if log else "")
+        return _failed(message, result.error.time)
+    plant = next(f for f in run.config.fmus if f.name == "plant")
+    f_max = float(plant.parameters.get("rotor.f_max", _start_value(plant.path, "rotor.f_max")))
+    metrics = ee_metrics(result.data, run.window, f_max)
+    metrics["lyapunov_V"] = float(result.data["controller.lyapunov.V"][-1])
+    return {**metrics, "status": STATUS_OK, "message": "", "fail_time": math.nan}
+
+
+def _core_sample(study: Study, sample: Sample) -> dict:
+    from uavarm_core.closed_loop import LoopConfig, measurement_window, run_loop, tracking_metrics
+    from uavarm_core.params import PlantParams
+    from uavarm_core.paramtools import get_param, set_param
+
+    from ..scenarios import MODES
+
+    sets = {inst: {} for inst in FMU_INSTANCES}
+    for name, value in sample.values.items():
+        inst, _, param = name.partition(".")
+        sets[inst][param] = value
+    cfg = LoopConfig(scenario=study.scenario, mode=MODES[study.mode], t_end=study.t_end,
+                     plant_set=sets["plant"], controller_set=sets["controller"],
+                     reference_set=sets["reference"])
+    res = run_loop(cfg)
+    if res["error"] is not None:
+        t = re.search(r"t = ([-+0-9.eE]+) s", res["error"])
+        return _failed(res["error"], float(t.group(1)) if t else math.nan)
+    pp = PlantParams()
+    for k, v in sets["plant"].items():
+        set_param(pp, k, v)
+    t_end = float(res["time"][-1])
+    window = measurement_window(study.scenario, t_end)
+    metrics = tracking_metrics(res, window[0], window[1], float(get_param(pp, "rotor.f_max")))
+    del metrics["finished"]
+    metrics["lyapunov_V"] = float(res["lyapunov.V"][-1])
+    return {**metrics, "status": STATUS_OK, "message": "", "fail_time": math.nan}
+
+
+def evaluate_sample(study: Study, sample: Sample, dist: Optional[Path] = None, session=None,
+                    worker: str = "local") -> dict:
+    """Run one sample and return its row (see :data:`METRICS` for the metric columns).
+
+    Parameters
+    ----------
+    study : Study
+    sample : Sample
+    dist : Path
+        Folder of the three FMUs (engine ``fmu``).
+    session : cosim.master.MasterSession or None
+        The instances to reuse; ``None`` runs on a session of its own.
+    worker : str
+        Written to the ``worker`` column.
+
+    A sample that fails, in an FMU or anywhere else, gives a row with status ``failed``, the
+    message and the time of the failure (NaN when it did not fail in a step): it never raises.
+    """
+    t0 = time.perf_counter()
+    try:
+        if study.engine == "core":
+            row = _core_sample(study, sample)
+        elif session is None:
+            from ..master import MasterSession
+
+            with MasterSession() as own:
+                row = _fmu_sample(study, sample, Path(dist), own)
+        else:
+            row = _fmu_sample(study, sample, Path(dist), session)
+    except Exception as exc:  # a row, not an exception that ends the sweep
+        row = _failed(f"{type(exc).__name__}: {exc}")
+    return {"sample": sample.id, "seed": sample.seed, **sample.values, **row,
+            "wall_time": time.perf_counter() - t0, "worker": worker}
+
+
+# One session per FMU set in a worker process, for the life of the process. A plugin can be
+# registered again (the next study on the same cluster) while a task of the last study still
+# runs: Dask then tears the old plugin down and sets the new one up, and if either freed or
+# rewrote the FMUs under the running task, the worker would crash.
+_WORKER_SESSIONS: dict = {}
+
+
+def _worker_session(digest: str):
+    from ..master import MasterSession
+
+    if not _WORKER_SESSIONS:
+        import atexit
+        from multiprocessing import util
+
+        atexit.register(_close_worker_sessions)
+        # a worker started by a nanny is a multiprocessing child, which skips atexit
+        util.Finalize(None, _close_worker_sessions, exitpriority=10)
+    return _WORKER_SESSIONS.setdefault(digest, MasterSession())
+
+
+def _close_worker_sessions() -> None:
+    while _WORKER_SESSIONS:
+        _, session = _WORKER_SESSIONS.popitem()
+        try:
+            session.close()
+        except Exception:  # at exit, nothing is left to report to
+            pass
+
+
+class FmuShipment(WorkerPlugin):
+    """The FMU files, carried to every worker (also to those that join or restart later).
+
+    On a worker the files go to a folder of the worker's own (nothing is assumed of a shared
+    disk) and one :class:`cosim.master.MasterSession` per FMU set serves every sample the
+    worker runs, for as long as the worker process lives.
+
+    Parameters
+    ----------
+    fmus : dict
+        File name -> file content.
+    """
+
+    def __init__(self, fmus: dict[str, bytes]):
+        self.fmus = dict(fmus)
+        digest = hashlib.sha256()
+        for name in sorted(self.fmus):
+            digest.update(name.encode() + b"\0" + self.fmus[name])
+        self.digest = digest.hexdigest()[:12]
+        self.name = f"uavarm-fmus-{self.digest}"
+        self.dist: Optional[Path] = None
+        self.session = None
+
+    @classmethod
+    def from_folder(cls, dist: Path) -> "FmuShipment":
+        from ..scenarios import fmu_paths
+
+        return cls({p.name: p.read_bytes() for p in fmu_paths(Path(dist)).values()})
+
+    def setup(self, worker=None):
+        base = Path(worker.local_directory) if worker is not None else Path.cwd()
+        self.dist = base / self.name
+        self.dist.mkdir(parents=True, exist_ok=True)
+        for name, data in self.fmus.items():
+            target = self.dist / name
+            if target.is_file() and target.read_bytes() == data:
+                continue  # in use by the session: keep the file (and its mtime) as it is
+            tmp = target.with_suffix(".part")
+            tmp.write_bytes(data)
+            os.replace(tmp, target)  # a new file, never one rewritten under a running FMU
+        self.session = _worker_session(self.digest)
+
+    def teardown(self, worker=None):
+        # The session and the files stay: see _WORKER_SESSIONS. Dask removes the worker's
+        # folder when the worker closes, and the session closes when the process exits.
+        self.session = None
+
+
+def _sample_task(study: Study, sample: Sample, plugin_name: Optional[str]) -> dict:
+    """The Dask task of one sample: the row, run with the worker's FMUs and session."""
+    from distributed import get_worker
+
+    worker = get_worker()
+    if study.engine == "core":
+        return evaluate_sample(study, sample, worker=worker.address)
+    plugin = worker.plugins.get(plugin_name)
+    if plugin is None or plugin.session is None:
+        return {"sample": sample.id, "seed": sample.seed, **sample.values,
+                **_failed(f"worker {worker.address} has no FMUs (worker plugin {plugin_name} "
+                          "missing)"), "wall_time": 0.0, "worker": worker.address}
+    return evaluate_sample(study, sample, plugin.dist, plugin.session, worker=worker.address)

@@ -1,0 +1,108 @@
+"""Throughput of ``uavarm sweep`` with 1 and with 2 workers (prints numbers, asserts nothing).
+
+For each worker count: a local cluster, the same study (``circle`` with an unknown payload
+drawn from 0-0.3 kg, short runs), and
+
+- samples per minute from the first submission to the last row (the cluster's start left
+  out, the workers' instantiation of the FMUs counted);
+- the CPU time the workers spent per sample, and the samples per minute that gives on free
+  cores (what the sweep costs, whatever else loads the machine);
+- Pinocchio's ``aba`` timed in this process before and after, to show how loaded the machine
+  was (about 1.7 us when it is quiet);
+
+then the ratios 2 workers / 1 worker and whether the metrics were bit-identical.
+
+    python benchmarks/bench_sweep.py [--samples 12] [--t-end 6] [--workers 1,2]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import timeit
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "fmu_src"))
+sys.path.insert(0, str(ROOT))
+
+
+def aba_us() -> float:
+    """Microseconds per ``pinocchio.aba`` on the default arm (NaN without Pinocchio)."""
+    try:
+        import pinocchio as pin
+    except ImportError:
+        return float("nan")
+    sys.path.insert(0, str(ROOT / "tests"))
+    from oracle import pin_config, pinocchio_model
+    from uavarm_core.chain import arm_chain
+    from uavarm_core.params import ModelParams
+    from uavarm_core.rotation import euler_to_rot
+
+    model = pinocchio_model(arm_chain(ModelParams()))
+    data = model.createData()
+    rng = np.random.default_rng(1)
+    R = euler_to_rot(rng.normal(scale=0.3, size=3))
+    q, xi, tau = rng.normal(size=2), rng.normal(size=8), rng.normal(size=8)
+    qp = pin_config(np.zeros(3), R, q)
+    return min(timeit.repeat(lambda: pin.aba(model, data, qp, xi, tau), number=5000, repeat=5)) / 5000 * 1e6
+
+
+def _cpu_seconds() -> float:
+    """CPU time of the calling process (run on each worker)."""
+    import psutil
+
+    t = psutil.Process().cpu_times()
+    return t.user + t.system
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--samples", type=int, default=12)
+    ap.add_argument("--t-end", type=float, default=6.0, help="run time of a sample [s] (> 5)")
+    ap.add_argument("--workers", default="1,2", help="worker counts to compare, e.g. 1,2")
+    args = ap.parse_args()
+
+    from build_fmu.build import build_all
+    from distributed import Client
+
+    from cosim.sweep import Study, run_sweep
+    from cosim.sweep import _local_cluster  # the cluster uavarm sweep starts
+
+    with tempfile.TemporaryDirectory() as tmp:
+        dist = Path(tmp) / "dist"
+        build_all(dist)
+        results = {}
+        for n in [int(w) for w in args.workers.split(",")]:
+            cluster = _local_cluster(n)
+            client = Client(cluster)
+            try:
+                aba0, load0 = aba_us(), os.getloadavg()[0]
+                cpu0 = sum(client.run(_cpu_seconds).values())
+                study = Study("circle", {"plant.payload.m": "uniform:0:0.3"}, samples=args.samples,
+                              t_end=args.t_end, out=str(Path(tmp) / f"w{n}"))
+                res = run_sweep(study, dist=dist, client=client, progress=False, plots=False,
+                                echo=lambda line: None)
+                cpu = (sum(client.run(_cpu_seconds).values()) - cpu0) / res.ran
+                aba1, load1 = aba_us(), os.getloadavg()[0]
+            finally:
+                client.close()
+                cluster.close()
+            results[n] = (res, cpu)
+            print(f"{n} worker(s): {res.ran} samples in {res.run_time:.1f} s, {res.throughput:.2f} samples/min; "
+                  f"worker CPU {cpu:.2f} s per sample ({60 * n / cpu:.2f} samples/min on free cores); "
+                  f"aba {aba0:.2f} / {aba1:.2f} us before / after; load average {load0:.1f} -> {load1:.1f}",
+                  flush=True)
+        if 1 in results and 2 in results:
+            (r1, c1), (r2, c2) = results[1], results[2]
+            same = [(a["sample"], a["pos_rmse"], a["pos_max"], a["lyapunov_V"]) for a in r1.rows] == \
+                   [(b["sample"], b["pos_rmse"], b["pos_max"], b["lyapunov_V"]) for b in r2.rows]
+            print(f"2 / 1 workers: wall-clock ratio {r2.throughput / r1.throughput:.2f}, "
+                  f"CPU ratio {2 * c1 / c2:.2f}; metrics bit-identical: {same}")
+
+
+if __name__ == "__main__":
+    main()

@@ -354,8 +354,9 @@ class Master:
 class MasterSession:
     """FMUs extracted and instantiated once, then run with many configurations.
 
-    A sweep runs one scenario hundreds of times with other parameter values; instantiating
-    the three FMUs costs much more than a short run. :meth:`run` takes a configuration of the
+    A sweep runs one scenario hundreds of times with other parameter values, and with a
+    session it extracts and instantiates the FMUs (about a second in a fresh process) once,
+    not for every run. :meth:`run` takes a configuration of the
     same FMU files (by instance name) and, for an instance it holds already, calls
     ``fmi2Terminate`` and ``fmi2Reset`` instead of ``fmi2FreeInstance`` and
     ``fmi2Instantiate``; the FMI 2.0 standard makes a reset instance equal to a new one, and

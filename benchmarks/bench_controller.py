@@ -23,16 +23,13 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "fmu_src"))
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
-from uavarm_core.chain import arm_chain  # noqa: E402
-from uavarm_core.closed_loop import LoopConfig, run_loop  # noqa: E402
-from uavarm_core.controller import Controller, ControllerParams  # noqa: E402
-from uavarm_core.params import ModelParams  # noqa: E402
-from uavarm_core.rotation import euler_to_rot  # noqa: E402
-from uavarm_core.signals import CONTROLLER_INPUT_SIGNALS, U_SIGNALS, names  # noqa: E402
+from uavarm.core.chain import arm_chain  # noqa: E402
+from uavarm.core.closed_loop import LoopConfig, run_loop  # noqa: E402
+from uavarm.core.controller import Controller, ControllerParams  # noqa: E402
+from uavarm.core.params import ModelParams  # noqa: E402
+from uavarm.core.rotation import euler_to_rot  # noqa: E402
+from uavarm.core.signals import CONTROLLER_INPUT_SIGNALS, U_SIGNALS, names  # noqa: E402
 
 
 def best_us(fn, number: int, repeat: int = 5) -> float:
@@ -72,7 +69,7 @@ def aba_us() -> float:
 
 def hover_inputs() -> list:
     """The controller's inputs at the default hover, the reference on the EE."""
-    from uavarm_core.fmi_support import controller_spec
+    from uavarm.core.fmi_support import controller_spec
 
     return [float(v.start) for v in controller_spec().variables if v.causality == "input"]
 
@@ -120,7 +117,7 @@ def bench_fmu() -> None:
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    from build_fmu.build import build_all
+    from uavarm.build.build import build_all
 
     with tempfile.TemporaryDirectory() as tmp:
         built = {f.name: f for f in build_all(Path(tmp))}

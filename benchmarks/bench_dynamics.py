@@ -1,11 +1,11 @@
 """Microseconds per call of the forward dynamics, the plant's per-step outputs and the
 controller's model terms, and the cost of the generated kernels in aba units.
 
-Compares :class:`uavarm_core.fastdyn.FastDynamics` (plain floats, compiled ABA) with the numpy
-reference :mod:`uavarm_core.dynamics` and with Pinocchio's ``aba`` (C++) on the same state, and
+Compares :class:`uavarm.core.fastdyn.FastDynamics` (plain floats, compiled ABA) with the numpy
+reference :mod:`uavarm.core.dynamics` and with Pinocchio's ``aba`` (C++) on the same state, and
 each of the controller's model terms (mass matrix, non-linear effects, gravity, CoM, tool
 point, EE terms) with the numpy function it replaces. Then the generated kernels
-(:mod:`uavarm_core.codegen`), C next to Python, in microseconds and in aba units (the time of
+(:mod:`uavarm.core.codegen`), C next to Python, in microseconds and in aba units (the time of
 Pinocchio's ``aba`` on the default arm, measured in the same process): ``accel``, one plant
 sub-step, the plant's outputs, one 1 ms plant step, and the plant step for n = 2, 3, 4, 6, 8
 joints. With ``--instantiate`` it builds the plant FMU and times instantiation to the end of
@@ -28,17 +28,16 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "fmu_src"))
 
 import pinocchio as pin  # noqa: E402
 
-from uavarm_core import dynamics as dyn  # noqa: E402
-from uavarm_core.chain import Chain, Link, arm_chain  # noqa: E402
-from uavarm_core.fastdyn import FastDynamics  # noqa: E402
-from uavarm_core import codegen  # noqa: E402
-from uavarm_core.params import ModelParams, PlantParams  # noqa: E402
-from uavarm_core.plant import PlantModel  # noqa: E402
-from uavarm_core.rotation import euler_to_rot  # noqa: E402
+from uavarm.core import dynamics as dyn  # noqa: E402
+from uavarm.core.chain import Chain, Link, arm_chain  # noqa: E402
+from uavarm.core.fastdyn import FastDynamics  # noqa: E402
+from uavarm.core import codegen  # noqa: E402
+from uavarm.core.params import ModelParams, PlantParams  # noqa: E402
+from uavarm.core.plant import PlantModel  # noqa: E402
+from uavarm.core.rotation import euler_to_rot  # noqa: E402
 
 G = 9.81
 
@@ -305,7 +304,7 @@ def _time_instantiation(fmu: str, repeat: int) -> dict:
 
 
 def bench_instantiation(repeat: int) -> None:
-    from build_fmu.build import build_one
+    from uavarm.build.build import build_one
 
     with tempfile.TemporaryDirectory() as tmp:
         built = build_one("UAVARMPlant", tmp)

@@ -36,19 +36,17 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "fmu_src"))
-sys.path.insert(0, str(ROOT))
 
-from build_fmu.build import build_all  # noqa: E402
-from cosim.master import Master  # noqa: E402
-from cosim.scenarios import scenario_run  # noqa: E402
-from uavarm_core.chain import Chain, Link, arm_chain  # noqa: E402
-from uavarm_core.closed_loop import LoopConfig, run_loop  # noqa: E402
-from uavarm_core.fastdyn import FastDynamics  # noqa: E402
-from uavarm_core.params import ModelParams, PlantParams  # noqa: E402
-from uavarm_core.plant import PlantModel  # noqa: E402
-from uavarm_core.rotation import euler_to_rot  # noqa: E402
-from uavarm_core.signals import CONTROLLER_INPUTS, STATE_NAMES, U_NAMES  # noqa: E402
+from uavarm.build.build import build_all  # noqa: E402
+from uavarm.cosim.master import Master  # noqa: E402
+from uavarm.cosim.scenarios import scenario_run  # noqa: E402
+from uavarm.core.chain import Chain, Link, arm_chain  # noqa: E402
+from uavarm.core.closed_loop import LoopConfig, run_loop  # noqa: E402
+from uavarm.core.fastdyn import FastDynamics  # noqa: E402
+from uavarm.core.params import ModelParams, PlantParams  # noqa: E402
+from uavarm.core.plant import PlantModel  # noqa: E402
+from uavarm.core.rotation import euler_to_rot  # noqa: E402
+from uavarm.core.signals import CONTROLLER_INPUTS, STATE_NAMES, U_NAMES  # noqa: E402
 
 JOINTS = (2, 3, 4, 6, 8)
 FMUS = ("UAVARMPlant", "UAVARMReference", "UAVARMController")

@@ -26,8 +26,6 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "fmu_src"))
-sys.path.insert(0, str(ROOT))
 
 
 def aba_us() -> float:
@@ -38,9 +36,9 @@ def aba_us() -> float:
         return float("nan")
     sys.path.insert(0, str(ROOT / "tests"))
     from oracle import pin_config, pinocchio_model
-    from uavarm_core.chain import arm_chain
-    from uavarm_core.params import ModelParams
-    from uavarm_core.rotation import euler_to_rot
+    from uavarm.core.chain import arm_chain
+    from uavarm.core.params import ModelParams
+    from uavarm.core.rotation import euler_to_rot
 
     model = pinocchio_model(arm_chain(ModelParams()))
     data = model.createData()
@@ -66,11 +64,11 @@ def main() -> None:
     ap.add_argument("--workers", default="1,2", help="worker counts to compare, e.g. 1,2")
     args = ap.parse_args()
 
-    from build_fmu.build import build_all
+    from uavarm.build.build import build_all
     from distributed import Client
 
-    from cosim.sweep import Study, run_sweep
-    from cosim.sweep import _local_cluster  # the cluster uavarm sweep starts
+    from uavarm.cosim.sweep import Study, run_sweep
+    from uavarm.cosim.sweep import _local_cluster  # the cluster uavarm sweep starts
 
     with tempfile.TemporaryDirectory() as tmp:
         dist = Path(tmp) / "dist"

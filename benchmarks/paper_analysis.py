@@ -27,11 +27,9 @@ import numpy as np
 import scipy.linalg as sla
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "fmu_src"))
-sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from results_table import divergence  # noqa: E402
-from uavarm_core.closed_loop import (  # noqa: E402
+from uavarm.core.closed_loop import (  # noqa: E402
     LoopConfig,
     measurement_from_outputs,
     place_plant,
@@ -39,14 +37,14 @@ from uavarm_core.closed_loop import (  # noqa: E402
     run_loop,
     tracking_metrics,
 )
-from uavarm_core.controller import Controller, ControllerParams, Measurement, Reference  # noqa: E402
-from uavarm_core.dynamics import arm_ee_kinematics, coriolis_matrix  # noqa: E402
-from uavarm_core.paper_law import paper_terms  # noqa: E402
-from uavarm_core.params import PlantParams  # noqa: E402
-from uavarm_core.paramtools import set_param  # noqa: E402
-from uavarm_core.plant import PlantModel  # noqa: E402
-from uavarm_core.reference import ReferenceGenerator, ReferenceParams, get_scenario  # noqa: E402
-from uavarm_core.rotation import quat_to_rot, rot_to_euler  # noqa: E402
+from uavarm.core.controller import Controller, ControllerParams, Measurement, Reference  # noqa: E402
+from uavarm.core.dynamics import arm_ee_kinematics, coriolis_matrix  # noqa: E402
+from uavarm.core.paper_law import paper_terms  # noqa: E402
+from uavarm.core.params import PlantParams  # noqa: E402
+from uavarm.core.paramtools import set_param  # noqa: E402
+from uavarm.core.plant import PlantModel  # noqa: E402
+from uavarm.core.reference import ReferenceGenerator, ReferenceParams, get_scenario  # noqa: E402
+from uavarm.core.rotation import quat_to_rot, rot_to_euler  # noqa: E402
 
 H = 1e-3  # the kit's control step [s]
 Z_NAMES = ("p.x", "p.y", "p.z", "rot.x", "rot.y", "rot.z", "q1", "q2",
@@ -371,7 +369,7 @@ def section_circle(out, workers_note=""):
             i = int(np.argmin(abs(t - tk)))
             out(f"    t = {t[i]:5.2f} s: tau_1 = {la['lateral'][i, 0]:+.4f} N, tau_2 = {la['lateral'][i, 1]:+.4f} N")
         mt = ControllerParams()
-        from uavarm_core.chain import arm_chain
+        from uavarm.core.chain import arm_chain
 
         m_tot = arm_chain(mt).total_mass
         out(f"    (the centripetal force of the circle is m_tot r w^2 = "

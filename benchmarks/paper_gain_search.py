@@ -25,10 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from paper_analysis import H, Hover, law_gain, plant_linearisation, summarise_run, zoh  # noqa: E402
-from uavarm_core.closed_loop import LoopConfig, run_loop  # noqa: E402
+from uavarm.core.closed_loop import LoopConfig, run_loop  # noqa: E402
 
 DEFAULT_VALUES = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
 # The gain sets that identify the affine model: (lam_p, lam_att, k_p, k_att).

@@ -23,18 +23,17 @@ import numpy as np
 
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "fmu_src"))
 
-from uavarm_core.closed_loop import (  # noqa: E402
+from uavarm.core.closed_loop import (  # noqa: E402
     LoopConfig,
     lyapunov_decay_time,
     measurement_window,
     run_loop,
     tracking_metrics,
 )
-from uavarm_core.controller import MODES  # noqa: E402
-from uavarm_core.params import PlantParams  # noqa: E402
-from uavarm_core.reference import SCENARIOS  # noqa: E402
+from uavarm.core.controller import MODES  # noqa: E402
+from uavarm.core.params import PlantParams  # noqa: E402
+from uavarm.core.reference import SCENARIOS  # noqa: E402
 
 SCENARIO_NAMES = ("hover", "step", "circle", "helix", "wrist", "tower")
 # Initial EE offset of the V-decay row: 0.3 m along x and 10 deg of body roll.

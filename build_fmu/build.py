@@ -1,10 +1,13 @@
 """Build the kit's three FMUs from ``fmu_src/``: pythonfmu, then the finished modelDescription.
 
-For each FMU: a clean copy of ``fmu_src/uavarm_core`` (no ``__pycache__``) and
-``fmu_src/uavarm_boot.py`` are bundled with the slave script by pythonfmu (state handling and
-serialization on); the modelDescription is rewritten from the FMU's variable table in
-``uavarm_core.fmi_support`` (units, descriptions, exact start values and dependencies); the
-archive gets ``resources/requirements.txt`` (for ``pythonfmu deploy``), the build stamp, and the
+For each FMU: a clean copy of the installed core (``uavarm.core``, the folder
+``fmu_src/uavarm_core`` of the clone; no ``__pycache__``), bundled as ``uavarm_core``, and
+``uavarm_boot.py`` are bundled with the slave script by pythonfmu (state handling and
+serialization on). All three come from the installed package (``uavarm.fmu_src``,
+``uavarm.core``), so a wheel install builds as the clone does. The modelDescription is rewritten from the FMU's variable table in
+``uavarm.core.fmi_support`` (units, descriptions, exact start values and dependencies); the
+archive gets ``resources/requirements.txt`` (for ``pythonfmu deploy``), the build stamp (build id
+and the kit's version, which ``version`` and ``generationTool`` carry as well), and the
 slave module renamed to ``<script>__<build id>``, so that FMUs of different builds loaded in one
 process each run their own bundled code, and hash-checked bytecode of every bundled source (a
 first instance would otherwise compile the core from source).
@@ -12,7 +15,7 @@ first instance would otherwise compile the core from source).
 Generated kernels. Each FMU lists the core functions that give the kernel libraries it ships
 (``shipped_kernels()`` of a core module, returning ``{bundle name: kernel sources}``). The build
 traces them, compiles each library with the system C compiler
-(:func:`uavarm_core.codegen.write_bundle`) and puts it in ``resources/kernels/``: the shared
+(:func:`uavarm.core.codegen.write_bundle`) and puts it in ``resources/kernels/``: the shared
 object (for the build machine's platform, linux64 here), the C, the generated Python (the
 fallback where the object cannot be loaded) and a manifest. Without a C compiler (or with
 ``UAVARM_KERNELS=python``) only the Python kernels are shipped, :attr:`BuiltFmu.kernels` says
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import ast
 import importlib
+import importlib.resources
 import os
 import shutil
 import sys
@@ -34,8 +38,8 @@ from typing import Callable, Iterable, Optional, Union
 
 from .modeldesc import VarMeta, finalize_model_description
 from .native import native_step  # Linux loader for non-Python hosts (build_fmu/native.py)
-from .packaging import (build_slave_fmu, build_stamp, bytecode_resources, patch_fmu, read_model_description_text,
-                        source_build_id)
+from .packaging import (build_slave_fmu, build_stamp, bytecode_resources, generation_tool, patch_fmu,
+                        read_model_description_text, source_build_id)
 
 __all__ = [
     "BuildError",
@@ -45,19 +49,50 @@ __all__ = [
     "DEFAULT_OUT",
     "FMU_NAMES",
     "FMU_SRC",
-    "REPO",
     "build_all",
     "build_one",
+    "kit_version",
     "requirements_for",
 ]
 
 PathLike = Union[str, os.PathLike]
 
-REPO = Path(__file__).resolve().parents[1]
-FMU_SRC = REPO / "fmu_src"
-CORE_DIR = FMU_SRC / "uavarm_core"
+def _package_folder(package: str) -> Path:
+    """The folder of one of the kit's installed packages (``uavarm.core``, ``uavarm.fmu_src``).
+
+    Found through the import system, so it is the installed wheel's folder in site-packages, or
+    the clone's folder for an editable install: the build never looks for a source tree.
+    """
+    folder = importlib.resources.files(package)
+    if not isinstance(folder, Path):  # a zipped install: the build copies folders, it needs files
+        raise ImportError(f"{package} is not installed as a folder ({folder}); install the kit unzipped")
+    return folder
+
+
+CORE_PACKAGE = "uavarm.core"       # the kit's name of the core ...
+CORE_BUNDLED_NAME = "uavarm_core"  # ... and its name inside an FMU (loaded as uavarm_core__<build id>)
+FMU_SRC = _package_folder("uavarm.fmu_src")  # the slave scripts and uavarm_boot.py
+CORE_DIR = _package_folder(CORE_PACKAGE)
 BOOT = FMU_SRC / "uavarm_boot.py"
-DEFAULT_OUT = REPO / "dist"
+DEFAULT_OUT = Path("dist")  # of the current folder
+# Files of the core folder that are not bundled: caches, and a stamp left by an older layout.
+_CORE_IGNORE = ("__pycache__", "*.pyc", "*.pyo", "_build_id.py")
+
+
+def kit_version() -> str:
+    """The installed kit's version (``pyproject.toml``, read with importlib.metadata).
+
+    The build stamps it into every FMU (``version``, ``generationTool``, ``uavarm_build.json``):
+    an FMU cannot read the metadata of a kit that need not be installed where it runs.
+    """
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("uavarm")
+    except PackageNotFoundError as exc:
+        raise BuildError("the uavarm distribution is not installed (no version to stamp into the FMUs); "
+                         "install the kit: pip install -e . from the clone, or pip install uavarm-*.whl") from exc
+
 
 # modelName -> (slave script in fmu_src, function of uavarm_core.fmi_support giving its table)
 _FMUS = {
@@ -106,6 +141,8 @@ class BuiltFmu:
         The ``.fmu`` file.
     build_id : str
         Content hash of the bundled sources; the core loads as ``uavarm_core__<build_id>``.
+    version : str
+        The kit's version stamped into the FMU (``version`` and ``generationTool``).
     n_variables : int
     seconds : float
         Wall time of the build.
@@ -123,6 +160,7 @@ class BuiltFmu:
     seconds: float
     kernels: tuple = ()
     kernel_note: str = ""
+    version: str = ""
 
     @property
     def core_module(self) -> str:
@@ -131,20 +169,8 @@ class BuiltFmu:
 
 
 def _core_module(name: str = "fmi_support"):
-    """``uavarm_core.<name>`` from this repository's ``fmu_src`` (imported once)."""
-    loaded = sys.modules.get("uavarm_core")
-    if loaded is None:
-        sys.path.insert(0, str(FMU_SRC))
-        try:
-            module = importlib.import_module(f"uavarm_core.{name}")
-        finally:
-            sys.path.remove(str(FMU_SRC))
-        return module
-    where = [Path(p).resolve() for p in getattr(loaded, "__path__", [])]
-    if CORE_DIR.resolve() not in where:
-        raise BuildError(f"this process already imported another uavarm_core (from {where}); "
-                         f"build from a process that has not, or from {CORE_DIR}")
-    return importlib.import_module(f"uavarm_core.{name}")
+    """``uavarm.core.<name>``, the installed kit's core (the one the build bundles)."""
+    return importlib.import_module(f"{CORE_PACKAGE}.{name}")
 
 
 def _core_fmi_support():
@@ -172,11 +198,20 @@ def _kernel_resources(name: str, folder: Path) -> tuple[dict[str, bytes], tuple,
     return resources, tuple(kernels), "; ".join(notes)
 
 
-def _stage_core(dest: Path) -> Path:
-    """A copy of the core without caches (and without a stale stamp) to bundle."""
-    staged = dest / CORE_DIR.name
-    shutil.copytree(CORE_DIR, staged, ignore=shutil.ignore_patterns("__pycache__", "*.pyc", "*.pyo", "_build_id.py"))
-    return staged
+def _stage_sources(dest: Path, script: Path) -> tuple[Path, Path, Path]:
+    """The FMU's sources side by side in ``dest``, as they will sit in its ``resources/``.
+
+    ``(script, core, boot)``: a copy of the slave script, of the core without caches, named
+    ``uavarm_core``, and of ``uavarm_boot.py``. pythonfmu imports the script from its folder to
+    read its variables, so the script finds its boot and core beside it, whatever the layout of
+    the installed kit (in a wheel the core is ``uavarm/core``, the scripts ``uavarm/fmu_src``).
+    """
+    dest.mkdir(parents=True, exist_ok=True)
+    staged_core = dest / CORE_BUNDLED_NAME
+    shutil.copytree(CORE_DIR, staged_core, ignore=shutil.ignore_patterns(*_CORE_IGNORE))
+    staged_script = Path(shutil.copy2(script, dest / script.name))
+    staged_boot = Path(shutil.copy2(BOOT, dest / BOOT.name))
+    return staged_script, staged_core, staged_boot
 
 
 def _top_level_imports(path: Path) -> set[str]:
@@ -241,22 +276,26 @@ def build_one(name: str, out_dir: PathLike = DEFAULT_OUT) -> BuiltFmu:
     script_name, spec_function = _FMUS[name]
     script = FMU_SRC / script_name
     spec = getattr(_core_fmi_support(), spec_function)()
+    version = kit_version()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     try:
         with tempfile.TemporaryDirectory(prefix=f"uavarm_build_{name}_") as tmp:
             tmp = Path(tmp)
-            staged_core = _stage_core(tmp / "src")
-            # The id hashes the sources themselves, so it does not depend on the temp folder.
-            build_id = source_build_id([script, CORE_DIR, BOOT])
-            requirements = requirements_for([script, staged_core, BOOT])
-            raw = build_slave_fmu(script, [staged_core, BOOT], tmp / "out", {})
+            staged_script, staged_core, staged_boot = _stage_sources(tmp / "src", script)
+            # The id hashes the staged sources (the core under its bundled name), so it depends
+            # neither on the temp folder nor on where the kit is installed.
+            build_id = source_build_id([staged_script, staged_core, staged_boot])
+            requirements = requirements_for([staged_script, staged_core, staged_boot])
+            raw = build_slave_fmu(staged_script, [staged_core, staged_boot], tmp / "out", {})
             xml = finalize_model_description(
                 read_model_description_text(raw), _var_meta(spec), description=spec.description,
-                default_experiment=spec.default_experiment)
+                default_experiment=spec.default_experiment, version=version,
+                generation_tool=f"UAVARM {version} ({generation_tool(raw)})")
             kernel_files, kernels, kernel_note = _kernel_resources(name, tmp / KERNEL_FOLDER)
             extra = {"requirements.txt": ("\n".join(requirements) + "\n").encode("utf-8"),
-                     **build_stamp(build_id, core_package=CORE_DIR.name, fmu=name, script=script.name),
+                     **build_stamp(build_id, core_package=CORE_BUNDLED_NAME, fmu=name, script=script.name,
+                                   kit_version=version),
                      **kernel_files}
             slave_module = f"{script.stem}__{build_id}"
             # Bytecode, so that a first instance does not compile the bundled core from source.
@@ -276,7 +315,7 @@ def build_one(name: str, out_dir: PathLike = DEFAULT_OUT) -> BuiltFmu:
     if kernel_note:
         warnings.warn(f"{name}: {kernel_note}", PythonKernelsWarning, stacklevel=2)
     return BuiltFmu(name, target.resolve(), build_id, len(spec.variables), time.perf_counter() - start,
-                    kernels, kernel_note)
+                    kernels, kernel_note, version)
 
 
 def build_all(out_dir: PathLike = DEFAULT_OUT, names: Optional[Iterable[str]] = None,

@@ -459,6 +459,7 @@ def finalize_model_description(
     version: Optional[str] = None,
     license: Optional[str] = None,
     copyright: Optional[str] = None,
+    generation_tool: Optional[str] = None,
     extra_units: Optional[Mapping[str, BaseUnit]] = None,
 ) -> str:
     """Rewrite pythonfmu's modelDescription.xml with units, descriptions and model structure.
@@ -476,6 +477,8 @@ def finalize_model_description(
         pythonfmu's ``DefaultExperiment``. ``None`` keeps whatever pythonfmu wrote.
     author, version, license, copyright : str, optional
         Attributes of ``fmiModelDescription``; ``None`` leaves them untouched.
+    generation_tool : str, optional
+        The ``generationTool`` attribute (the kit and its version); ``None`` keeps pythonfmu's.
     extra_units : mapping of str to BaseUnit, optional
         Unit symbols beyond :data:`KNOWN_UNITS`.
 
@@ -607,7 +610,8 @@ def finalize_model_description(
     if not description.strip():
         raise ModelDescriptionError("the model description must not be empty")
     root.set("description", description.strip())
-    for key, value in (("author", author), ("version", version), ("license", license), ("copyright", copyright)):
+    for key, value in (("author", author), ("version", version), ("license", license), ("copyright", copyright),
+                       ("generationTool", generation_tool)):
         if value is not None:
             root.set(key, value)
 

@@ -26,6 +26,7 @@ __all__ = [
     "build_slave_fmu",
     "build_stamp",
     "bytecode_resources",
+    "generation_tool",
     "patch_fmu",
     "read_model_description_text",
     "source_build_id",
@@ -121,17 +122,15 @@ def build_slave_fmu(script: PathLike, project_files: Iterable[PathLike], dest_di
     saved_path = list(sys.path)
     saved_modules = set(sys.modules)
     roots = [script.parent, *project_paths]
-    # pythonfmu first imports the script from its source folder, not from the copy with the
-    # project files; put each project folder's parent on the path so that the script's
-    # imports resolve at build time as they will inside resources/.
-    for parent in dict.fromkeys(p.parent for p in project_paths if p.is_dir()):
-        sys.path.insert(0, str(parent))
+    # pythonfmu imports the script from its own folder (which it puts on sys.path): the
+    # caller stages the project files beside the script (build_fmu.build._stage_sources), so
+    # the script's imports resolve at build time as they will inside resources/.
     try:
         fmu_path = FmuBuilder.build_FMU(script, dest=dest, project_files=project_paths, **merged)
     except Exception as exc:  # pythonfmu raises bare Exception/AssertionError/ValueError
         raise PackagingError(f"pythonfmu could not build {script.name}: {exc}") from exc
     finally:
-        sys.path[:] = saved_path
+        sys.path[:] = saved_path  # what pythonfmu added
         for name in set(sys.modules) - saved_modules:
             module = sys.modules.get(name)
             # Only modules loaded from the script's folder, the project files or pythonfmu's
@@ -141,6 +140,16 @@ def build_slave_fmu(script: PathLike, project_files: Iterable[PathLike], dest_di
             if name == script.stem or _is_under(origin, roots) or _in_pythonfmu_tempdir(origin):
                 del sys.modules[name]
     return Path(fmu_path)
+
+
+def generation_tool(fmu_path: PathLike) -> str:
+    """The ``generationTool`` attribute of an FMU's modelDescription (pythonfmu's, for a raw build)."""
+    where = str(fmu_path)
+    try:
+        root = ET.fromstring(read_model_description_text(fmu_path))
+    except ET.ParseError as exc:
+        raise PackagingError(f"{where}: modelDescription.xml is not well-formed ({exc})") from exc
+    return root.get("generationTool", "")
 
 
 def read_model_description_text(fmu_path: PathLike) -> str:
@@ -308,7 +317,7 @@ def build_stamp(build_id: str, core_package: str = "uavarm_core", **extra: Any) 
     meta = {"build_id": build_id, "core_package": core_package, **extra}
     return {
         "uavarm_build.json": (json.dumps(meta, indent=2, sort_keys=True) + "\n").encode("utf-8"),
-        f"{core_package}/_build_id.py": f'"""Written by build_fmu.packaging."""\nBUILD_ID = {build_id!r}\n'.encode("utf-8"),
+        f"{core_package}/_build_id.py": f'"""Written by uavarm.build.packaging."""\nBUILD_ID = {build_id!r}\n'.encode("utf-8"),
     }
 
 

@@ -10,21 +10,13 @@ import time
 import traceback
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-DEFAULT_DIST = REPO / "dist"
+# Both relative to the current folder: the kit may be installed anywhere (site-packages).
+DEFAULT_DIST = Path("dist")
 DEFAULT_OUT = Path("results")
 
 
-def _ensure_core_on_path() -> None:
-    # The scenario table lives in the core; an editable install maps it, a plain clone does not.
-    try:
-        import uavarm_core  # noqa: F401
-    except ImportError:
-        sys.path.insert(0, str(REPO / "fmu_src"))
-
-
 def cmd_build(args) -> int:
-    from build_fmu.build import build_all
+    from uavarm.build.build import build_all
 
     built = build_all(Path(args.dist), report=lambda f: print(
         f"{f.path}  {f.n_variables} variables, {f.seconds:.1f} s", flush=True))
@@ -39,8 +31,7 @@ def cmd_build(args) -> int:
 
 
 def cmd_list(args) -> int:
-    _ensure_core_on_path()
-    from uavarm_core.reference import SCENARIOS, WAYPOINT_HOLD
+    from uavarm.core.reference import SCENARIOS, WAYPOINT_HOLD
 
     for sc in SCENARIOS:
         print(f"{sc.name:<10} {sc.t_end:5.0f} s  {sc.description}" if sc.name != "waypoints" else
@@ -84,8 +75,7 @@ def run_scenario(name, *, mode="coordinated", t_end=None, step=None, sets=(), ou
     any (so a run with ``--set`` never overwrites the nominal one). It is created only once
     the scenario is set up, so a refused run leaves nothing behind.
     """
-    _ensure_core_on_path()
-    from uavarm_core.closed_loop import measurement_window as scenario_window
+    from uavarm.core.closed_loop import measurement_window as scenario_window
 
     from .master import Master
     from .metrics import ee_metrics
@@ -222,7 +212,6 @@ def cmd_demo(args) -> int:
 
 
 def cmd_sweep(args) -> int:
-    _ensure_core_on_path()
     from .sweep import Study, SweepError, run_sweep
 
     if args.spec is not None:
@@ -280,8 +269,12 @@ def cmd_check_steps(argv) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .. import __version__
+
     ap = OneLineParser(prog="uavarm", description="UAVARM co-simulation kit")
-    ap.add_argument("--dist", default=str(DEFAULT_DIST), help="folder of the FMUs (default: %(default)s)")
+    ap.add_argument("--version", action="version", version=f"uavarm {__version__}")
+    ap.add_argument("--dist", default=str(DEFAULT_DIST),
+                    help="folder of the FMUs (default: %(default)s of the current folder)")
     ap.add_argument("--debug", action="store_true",
                     help="show the Python traceback of an error (anywhere on the command line)")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
@@ -294,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--step", type=float, default=None, help="communication step [s] (default 0.001)")
     r.add_argument("--set", action="append", metavar="FMU.PARAM=VALUE",
                    help="parameter override, e.g. plant.payload.m=0.1 (repeatable)")
-    r.add_argument("--out", default=str(DEFAULT_OUT), help="results folder (default: %(default)s)")
+    r.add_argument("--out", default=str(DEFAULT_OUT), help="results folder (default: %(default)s of the current folder)")
     r.add_argument("--algorithm", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
     r.add_argument("--no-plots", action="store_true", help="write the CSV only")
     r.add_argument("--gif", action="store_true", help="also write an animation of the run")

@@ -1,6 +1,6 @@
 """A co-simulation master for FMI 2.0 co-simulation FMUs, on FMPy's ``FMU2Slave``.
 
-One :class:`~cosim.config.MasterConfig` describes the run. The master
+One :class:`~uavarm.cosim.config.MasterConfig` describes the run. The master
 
 - resolves every variable name to a value reference once, and gets and sets in batches:
   the ctypes arrays of value references and values are built once per run and handed to

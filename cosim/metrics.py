@@ -1,13 +1,13 @@
 """Tracking metrics of a co-simulation result (columns ``<instance>.<variable>``).
 
-The metrics are the core's (:func:`uavarm_core.closed_loop.tracking_metrics`), so a run
+The metrics are the core's (:func:`uavarm.core.closed_loop.tracking_metrics`), so a run
 through the FMUs and a run on the core are measured by the same code.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from uavarm_core.closed_loop import tracking_metrics
+from uavarm.core.closed_loop import tracking_metrics
 
 _EE = ("ee.p.x", "ee.p.y", "ee.p.z", "ee.euler.phi", "ee.euler.theta", "ee.euler.psi",
        "rotor.f1", "rotor.f2", "rotor.f3", "rotor.f4")

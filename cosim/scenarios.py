@@ -16,7 +16,7 @@ from pathlib import Path
 
 from fmpy import extract, read_model_description
 
-from uavarm_core.reference import (SCENARIO_BY_NAME, SCENARIOS, WAYPOINT_HOLD, WaypointError,
+from uavarm.core.reference import (SCENARIO_BY_NAME, SCENARIOS, WAYPOINT_HOLD, WaypointError,
                                    get_scenario, load_waypoints)
 
 from .config import FMUConfig, MasterConfig
@@ -150,11 +150,11 @@ def reference_initial_pose(path: Path, parameters: dict) -> tuple[list[float], l
 def measurement_window(name: str, t_end: float) -> tuple[float, float] | None:
     """Where tracking errors are measured: the tower hold, 3 s after the step, else t_measure.
 
-    The scenario's window (:func:`uavarm_core.closed_loop.measurement_window`, which the
+    The scenario's window (:func:`uavarm.core.closed_loop.measurement_window`, which the
     results table uses too), cut at ``t_end``; None when the run ends before it begins, so a
     short run reports no error metrics rather than those of an empty window.
     """
-    from uavarm_core.closed_loop import measurement_window as core_window
+    from uavarm.core.closed_loop import measurement_window as core_window
 
     w0, w1 = core_window(name, t_end)
     w1 = min(w1, t_end)
@@ -210,22 +210,22 @@ def scenario_run(name: str, dist: Path, *, mode: str = "coordinated", t_end: flo
     Parameters
     ----------
     name : str
-        A scenario of :data:`uavarm_core.reference.SCENARIOS`.
+        A scenario of :data:`uavarm.core.reference.SCENARIOS`.
     dist : path
         Folder of the three FMUs.
     mode : str
         ``coordinated``, ``paper`` or ``decoupled``.
     t_end, step : float, optional, [s]
         Run time and communication step; default the scenario's. The waypoint scenario runs
-        to its file's last waypoint plus :data:`~uavarm_core.reference.WAYPOINT_HOLD`.
+        to its file's last waypoint plus :data:`~uavarm.core.reference.WAYPOINT_HOLD`.
     overrides : list of str, optional
         ``FMU.PARAM=VALUE`` items, as for ``uavarm run --set``.
 
     Returns
     -------
     ScenarioRun
-        ``.config`` is the :class:`~cosim.config.MasterConfig` to give
-        :class:`~cosim.master.Master`; ``.window`` the measurement window (None if the run
+        ``.config`` is the :class:`~uavarm.cosim.config.MasterConfig` to give
+        :class:`~uavarm.cosim.master.Master`; ``.window`` the measurement window (None if the run
         ends before it).
 
     Raises

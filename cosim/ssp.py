@@ -4,7 +4,7 @@
 with units, the name-to-name connections, the default experiment, OMSimulator's system
 annotation) and one parameter set ``resources/UAVARM.ssv`` bound at the system level: every
 Real, Integer and Boolean parameter of every FMU at its modelDescription start value,
-overridden by what :func:`cosim.scenarios.scenario_run` sets for the scenario (reference
+overridden by what :func:`uavarm.cosim.scenarios.scenario_run` sets for the scenario (reference
 ``scenario``, controller ``mode``, the plant's placement ``init.*``). A String parameter the
 scenario changes (the waypoint file) cannot go into the parameter set, which no SSP tool here
 applies to Strings: it becomes the start value of the embedded FMU, with the file packed in.
@@ -116,7 +116,7 @@ def scenario_parameters(scenario: str, dist_dir, *, mode: str = "coordinated", o
 
     The reference's ``scenario``, the controller's ``mode``, the plant's placement (``init.p.*``,
     ``init.euler.*``) and ``overrides`` (``["plant.payload.m=0.1", ...]``), exactly as
-    :func:`cosim.scenarios.scenario_run` computes them.
+    :func:`uavarm.cosim.scenarios.scenario_run` computes them.
     """
     run = scenario_run(scenario, Path(dist_dir), mode=mode, overrides=overrides)
     return {f"{f.name}.{k}": v for f in run.config.fmus for k, v in f.parameters.items()}

@@ -74,7 +74,7 @@ _DIMENSIONLESS = ("", "1")
 
 def _specs() -> dict:
     """The kit's own FMUs: model name -> the variable specification they are built from."""
-    from uavarm_core import fmi_support
+    from uavarm.core import fmi_support
 
     return {spec.model_name: spec for spec in (fmi_support.plant_spec(), fmi_support.controller_spec(),
                                                fmi_support.reference_spec())}

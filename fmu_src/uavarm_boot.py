@@ -48,9 +48,9 @@ from pythonfmu.enums import Fmi2Status
 BOOT_API = 2
 STAMP_FILE = "uavarm_build.json"
 
-# Identity of the kit, written into every modelDescription (one place for the version).
-KIT_VERSION = "0.1.0"
 KIT_AUTHOR = "UAVARM developers"
+# The kit's name of a package bundled beside the slaves (the installed ``uavarm`` package).
+KIT_PACKAGES = {"uavarm_core": "uavarm.core"}
 
 # Layout of the dictionaries returned by _get_fmu_state; a state of another layout is refused.
 STATE_FORMAT = 1
@@ -67,6 +67,72 @@ def _stamp(here):
     return json.loads(stamp_path.read_text(encoding="utf-8"))
 
 
+def kit_version(slave_file):
+    """The kit version the FMU beside ``slave_file`` was built with (its stamp), else the
+    installed kit's, else ``"unknown"``.
+
+    The build stamps the version into ``uavarm_build.json``: an FMU cannot read the metadata
+    of a kit that need not be installed where it runs.
+    """
+    stamp = _stamp(Path(slave_file).resolve().parent)
+    if stamp is not None and stamp.get("kit_version"):
+        return str(stamp["kit_version"])
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("uavarm")
+    except PackageNotFoundError:
+        return "unknown"
+
+
+def _load_from_file(here, name, module_name):
+    """The package folder or module file ``name`` in ``here``, imported as ``module_name`` with
+    an explicit spec. A module already loaded under that name is returned, as an ``import``
+    statement would (pythonfmu imports a script twice at build time, from two folders)."""
+    pkg_dir = here / name
+    is_package = pkg_dir.is_dir()
+    mod = sys.modules.get(module_name)
+    if mod is not None:
+        return mod
+    if is_package:
+        init = pkg_dir / "__init__.py"
+        if init.is_file():
+            spec = importlib.util.spec_from_file_location(module_name, init,
+                                                          submodule_search_locations=[str(pkg_dir)])
+        else:  # namespace package: no __init__.py
+            spec = importlib.machinery.ModuleSpec(module_name, None, is_package=True)
+            spec.submodule_search_locations = [str(pkg_dir)]
+    else:
+        spec = importlib.util.spec_from_file_location(module_name, here / f"{name}.py")
+        if spec is None or not (here / f"{name}.py").is_file():
+            raise ImportError(f"{name}: neither a package folder nor a module file in {here}")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[module_name] = mod
+    try:
+        if spec.loader is not None:
+            spec.loader.exec_module(mod)
+    except BaseException:
+        del sys.modules[module_name]
+        raise
+    return mod
+
+
+def _kit_package(here, name):
+    """The installed kit's package for ``name`` if it is the very folder beside the slave (the
+    slaves run from the kit's sources, e.g. in-process), else None."""
+    kit_name = KIT_PACKAGES.get(name)
+    if kit_name is None:
+        return None
+    try:
+        spec = importlib.util.find_spec(kit_name)
+    except ImportError:  # the kit is not installed here
+        return None
+    locations = list(spec.submodule_search_locations or []) if spec is not None else []
+    if str((here / name).resolve()) not in [str(Path(p).resolve()) for p in locations]:
+        return None
+    return importlib.import_module(kit_name)
+
+
 def load_bundled(slave_file, name="uavarm_core", submodules=()):
     """Return the package or module ``name`` bundled beside ``slave_file``, loaded under a
     build-unique name.
@@ -80,8 +146,11 @@ def load_bundled(slave_file, name="uavarm_core", submodules=()):
     submodules : sequence of str
         Submodules of a package to import as well.
 
-    Without a stamp file (running from the source tree, e.g. the in-process tests) ``name`` is
-    imported by its plain name.
+    Without a stamp file (a slave run from its sources, not from a built FMU: the in-process
+    tests, or pythonfmu reading the variables at build time) ``name`` is loaded from beside the
+    slave under its plain name. When that folder is the installed kit's own package (the
+    kit's sources, ``uavarm.core``), that package is returned, so that the slave and the kit
+    share one core in the process. Nothing is looked up on ``sys.path``.
 
     Raises
     ------
@@ -91,36 +160,14 @@ def load_bundled(slave_file, name="uavarm_core", submodules=()):
     here = Path(slave_file).resolve().parent
     stamp = _stamp(here)
     if stamp is None:
-        mod = importlib.import_module(name)
+        mod = _kit_package(here, name) or _load_from_file(here, name, name)
         for sub in submodules:
-            importlib.import_module(f"{name}.{sub}")
+            importlib.import_module(f"{mod.__name__}.{sub}")
         return mod
     build_id = stamp["build_id"]
     unique = f"{name}__{build_id}"
-    mod = sys.modules.get(unique)
-    pkg_dir = here / name
-    is_package = pkg_dir.is_dir()
-    if mod is None:
-        if is_package:
-            init = pkg_dir / "__init__.py"
-            if init.is_file():
-                spec = importlib.util.spec_from_file_location(unique, init, submodule_search_locations=[str(pkg_dir)])
-            else:  # namespace package: no __init__.py
-                spec = importlib.machinery.ModuleSpec(unique, None, is_package=True)
-                spec.submodule_search_locations = [str(pkg_dir)]
-        else:
-            spec = importlib.util.spec_from_file_location(unique, here / f"{name}.py")
-            if spec is None:
-                raise ImportError(f"{name}: neither a package folder nor a module file in {here}")
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[unique] = mod
-        try:
-            if spec.loader is not None:
-                spec.loader.exec_module(mod)
-        except BaseException:
-            del sys.modules[unique]
-            raise
-    if is_package:
+    mod = _load_from_file(here, name, unique)
+    if (here / name).is_dir():
         found = importlib.import_module(f"{unique}._build_id").BUILD_ID
         if found != build_id:
             raise CoreMismatchError(
@@ -200,7 +247,7 @@ class CoreSlave(Fmi2Slave):
         self.modelName = spec.model_name
         self.description = spec.description
         self.author = KIT_AUTHOR
-        self.version = KIT_VERSION
+        self.version = kit_version(Path(list(core.__path__)[0]).parent / STAMP_FILE)
         self.default_experiment = DefaultExperiment(**spec.default_experiment)
         self._spec = spec
         self._params_factory = params_factory
@@ -231,7 +278,7 @@ class CoreSlave(Fmi2Slave):
                 self._real_input_name[vr] = var.name
             elif var.causality == Fmi2Causality.output:
                 self._real_output_index[vr] = self._output_names.index(var.name)
-        self.log(f"{spec.model_name} {KIT_VERSION}: core {core.__name__} from {list(core.__path__)[0]}",
+        self.log(f"{spec.model_name} {self.version}: core {core.__name__} from {list(core.__path__)[0]}",
                  Fmi2Status.ok)
 
     def _register(self, v):

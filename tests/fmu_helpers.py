@@ -1,15 +1,18 @@
 """Helpers shared by the FMU tests: the slaves in-process (tier 2) and built FMUs via FMPy (tier 3)."""
 from __future__ import annotations
 
+import importlib.util
 import shutil
+import sys
 import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Optional
 
+from uavarm.build.build import FMU_SRC  # the installed kit's slave scripts (the clone's fmu_src/)
+
 REPO = Path(__file__).resolve().parents[1]
-FMU_SRC = REPO / "fmu_src"
 
 # pythonfmu's LogMsg.status and FMPy's logger status: 0 ok, 1 warning, 2 discard, 3 error.
 OK, WARNING, DISCARD, ERROR = 0, 1, 2, 3
@@ -18,6 +21,35 @@ OK, WARNING, DISCARD, ERROR = 0, 1, 2, 3
 # ---------------------------------------------------------------------------------------------
 # Tier 2: a slave class instantiated in this process
 # ---------------------------------------------------------------------------------------------
+
+def _load_module(name: str, path: Path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    return module
+
+
+def import_slave(stem: str, folder: Optional[Path] = None):
+    """The slave script ``<folder>/<stem>.py`` (default: the kit's ``uavarm.fmu_src``) as a module.
+
+    Loaded the way the pythonfmu wrapper loads it, by its plain name, with ``uavarm_boot``
+    beside it importable by its plain name too; both come from explicit specs, so nothing goes
+    on ``sys.path``. Imported once per process, as the wrapper does.
+    """
+    folder = Path(folder or FMU_SRC)
+    found = sys.modules.get(stem)
+    if found is not None and Path(found.__file__).resolve() == (folder / f"{stem}.py").resolve():
+        return found
+    boot = sys.modules.get("uavarm_boot")
+    if boot is None or Path(boot.__file__).resolve() != (folder / "uavarm_boot.py").resolve():
+        _load_module("uavarm_boot", folder / "uavarm_boot.py")
+    return _load_module(stem, folder / f"{stem}.py")
+
 
 class InProcess:
     """A slave object driven the way the pythonfmu wrapper drives it, by value reference."""

@@ -1,10 +1,10 @@
 """Today's numpy control laws (coordinated, decoupled), kept as the independent oracle of the
-scalar laws in ``uavarm_core.control_law``.
+scalar laws in ``uavarm.core.control_law``.
 
 This is the law as it ran on numpy arrays (3x3 to 8x8, ``np.linalg.solve``/``lstsq``) before it
 moved onto the scalar kernel; ``tests/test_controller_kernel.py`` holds the two together to
 1e-12 per step. It uses the generated model terms of ``FastDynamics`` (themselves held against
-``uavarm_core.dynamics`` and Pinocchio in ``tests/test_fastdyn.py``) and its own copies of the
+``uavarm.core.dynamics`` and Pinocchio in ``tests/test_fastdyn.py``) and its own copies of the
 command filter and low-pass with their internal "ready" logic.
 """
 from __future__ import annotations
@@ -13,8 +13,8 @@ import math
 
 import numpy as np
 
-from uavarm_core.chain import arm_chain
-from uavarm_core.controller import (
+from uavarm.core.chain import arm_chain
+from uavarm.core.controller import (
     ControlOutput,
     ControllerError,
     ControllerParams,
@@ -22,10 +22,10 @@ from uavarm_core.controller import (
     Reference,
     validate_controller_params,
 )
-from uavarm_core.dynamics import arm_ee_kinematics
-from uavarm_core.fastdyn import FastDynamics
-from uavarm_core.filters import expm_small
-from uavarm_core.rotation import (
+from uavarm.core.dynamics import arm_ee_kinematics
+from uavarm.core.fastdyn import FastDynamics
+from uavarm.core.filters import expm_small
+from uavarm.core.rotation import (
     cross,
     euler_rate_matrix_dot,
     euler_rate_matrix_inv,

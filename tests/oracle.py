@@ -1,6 +1,6 @@
 """Independent oracles for the core's tests: a Pinocchio model and a plain numpy chain.
 
-Both are built from a :class:`uavarm_core.chain.Chain` alone and use none of the core's
+Both are built from a :class:`uavarm.core.chain.Chain` alone and use none of the core's
 kinematics, spatial algebra or rotation helpers, so a test that compares the core with them
 compares two implementations. Rotations come from SciPy. ``three_joint_chain`` is the
 non-default arm (skew axes, full inertia tensors) that the tests run next to the default one.
@@ -11,7 +11,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
-from uavarm_core.chain import Chain, Link
+from uavarm.core.chain import Chain, Link
 
 TOOL_FRAME = "tool"
 

@@ -14,24 +14,24 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from fmu_helpers import ERROR, InProcess  # noqa: E402
 
 pytest.importorskip("pythonfmu")
 
-import uavarm_controller_slave  # noqa: E402
-import uavarm_plant_slave  # noqa: E402
-import uavarm_reference_slave  # noqa: E402
+from fmu_helpers import import_slave  # noqa: E402
+uavarm_controller_slave = import_slave("uavarm_controller_slave")
+uavarm_plant_slave = import_slave("uavarm_plant_slave")
+uavarm_reference_slave = import_slave("uavarm_reference_slave")
 from pythonfmu import Real  # noqa: E402
-from uavarm_core.closed_loop import measurement_from_outputs  # noqa: E402
-from uavarm_core.controller import Controller, ControllerParams  # noqa: E402
-from uavarm_core.fmi_support import controller_outputs, reference_from_inputs  # noqa: E402
-from uavarm_core.params import PlantParams  # noqa: E402
-from uavarm_core.plant import PlantModel  # noqa: E402
-from uavarm_core.paramtools import set_param  # noqa: E402
-from uavarm_core.reference import REF_OUTPUTS, ReferenceGenerator, ReferenceParams  # noqa: E402
-from uavarm_core.signals import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS,  # noqa: E402
+from uavarm.core.closed_loop import measurement_from_outputs  # noqa: E402
+from uavarm.core.controller import Controller, ControllerParams  # noqa: E402
+from uavarm.core.fmi_support import controller_outputs, reference_from_inputs  # noqa: E402
+from uavarm.core.params import PlantParams  # noqa: E402
+from uavarm.core.plant import PlantModel  # noqa: E402
+from uavarm.core.paramtools import set_param  # noqa: E402
+from uavarm.core.reference import REF_OUTPUTS, ReferenceGenerator, ReferenceParams  # noqa: E402
+from uavarm.core.signals import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS,  # noqa: E402
                                  PLANT_OUTPUTS, STATE_NAMES, U_NAMES)
 
 Plant = uavarm_plant_slave.UAVARMPlant

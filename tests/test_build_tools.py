@@ -19,9 +19,8 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from build_fmu.modeldesc import (  # noqa: E402
+from uavarm.build.modeldesc import (  # noqa: E402
     BaseUnit,
     ModelDescriptionError,
     UnitError,
@@ -29,7 +28,7 @@ from build_fmu.modeldesc import (  # noqa: E402
     finalize_model_description,
     parse_unit,
 )
-from build_fmu.packaging import (  # noqa: E402
+from uavarm.build.packaging import (  # noqa: E402
     PackagingError,
     build_slave_fmu,
     build_stamp,
@@ -440,7 +439,7 @@ def test_bytecode_resources_are_hash_checked_pycs_that_python_loads(tmp_path):
     import importlib.util
     import marshal
 
-    from build_fmu.packaging import bytecode_resources
+    from uavarm.build.packaging import bytecode_resources
 
     fmu = tmp_path / "toy.fmu"
     sources = {"resources/toy_slave.py": b"X = 6 * 7\n",
@@ -478,7 +477,7 @@ def test_bytecode_resources_are_hash_checked_pycs_that_python_loads(tmp_path):
 
 
 def test_bytecode_resources_name_a_source_that_does_not_compile(tmp_path):
-    from build_fmu.packaging import bytecode_resources
+    from uavarm.build.packaging import bytecode_resources
 
     fmu = tmp_path / "bad.fmu"
     with zipfile.ZipFile(fmu, "w") as zf:

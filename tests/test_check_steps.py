@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from fmpy import read_model_description
 
-import cosim.check_steps as cs
-from build_fmu.build import build_all
-from build_fmu.packaging import build_slave_fmu
-from cosim.check_steps import StepCheckConfigError, StepCheckError, check_steps, main
+import uavarm.cosim.check_steps as cs
+from uavarm.build.build import build_all
+from uavarm.build.packaging import build_slave_fmu
+from uavarm.cosim.check_steps import StepCheckConfigError, StepCheckError, check_steps, main
 
 INCONSISTENT = Path(__file__).resolve().parent / "data" / "inconsistent_slave.py"
 T_END = 0.3

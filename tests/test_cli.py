@@ -28,7 +28,7 @@ def test_list_names_every_scenario():
 @pytest.fixture(scope="module")
 def cli_dist(dist, tmp_path_factory):
     """The session's FMUs plus the SSP, in a folder of their own."""
-    from cosim.ssp import write_ssp
+    from uavarm.cosim.ssp import write_ssp
 
     out = tmp_path_factory.mktemp("cli_dist")
     for f in dist.glob("*.fmu"):
@@ -88,7 +88,7 @@ def test_waypoint_run_works_and_lasts_as_long_as_the_file(cli_dist, tmp_path):
     assert "scenario waypoints, coordinated mode: finished" in out
     (folder,) = (tmp_path / "res").iterdir()
     data = np.genfromtxt(folder / "results.csv", delimiter=",", names=True, deletechars="")
-    from uavarm_core.reference import WAYPOINT_HOLD
+    from uavarm.core.reference import WAYPOINT_HOLD
 
     assert data["time"][-1] == pytest.approx(0.5 + WAYPOINT_HOLD)  # the file's last time + hold
     k = np.searchsorted(data["time"], 0.5)
@@ -136,7 +136,7 @@ def test_waypoints_without_a_file_says_so(cli_dist, tmp_path):
 ])
 def test_usage_errors_are_one_line_with_exit_status_2(cli_dist, tmp_path, args, says, capsys, monkeypatch):
     # in-process, to keep CI quick; test_debug_shows_the_traceback runs the command as a user does
-    from cosim.cli import main
+    from uavarm.cosim.cli import main
 
     monkeypatch.chdir(ROOT)
     out_dir = ["--out", str(tmp_path)] if args[0] == "run" else []
@@ -186,7 +186,7 @@ def test_no_progress_bar_when_stderr_is_not_a_terminal(cli_dist, tmp_path):
 
 
 def test_results_folder_names():
-    from cosim.cli import results_folder_name
+    from uavarm.cosim.cli import results_folder_name
 
     assert results_folder_name("circle", "coordinated") == "circle_coordinated"
     assert results_folder_name("circle", "coordinated", ["plant.payload.m=0.1"]) == \

@@ -10,15 +10,15 @@ import math
 import numpy as np
 import pytest
 
-from uavarm_core.closed_loop import (
+from uavarm.core.closed_loop import (
     LoopConfig,
     lyapunov_decay_time,
     measurement_window,
     run_loop,
     tracking_metrics,
 )
-from uavarm_core.params import PlantParams
-from uavarm_core.reference import get_scenario
+from uavarm.core.params import PlantParams
+from uavarm.core.reference import get_scenario
 
 F_MAX = PlantParams().rotor.f_max
 DEG = math.pi / 180.0

@@ -11,16 +11,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "fmu_src"))
 
-from uavarm_core import codegen, scalar  # noqa: E402
-from uavarm_core import dynamics as dyn  # noqa: E402
-from uavarm_core import fastdyn  # noqa: E402
-from uavarm_core.chain import arm_chain  # noqa: E402
-from uavarm_core.fastdyn import (  # noqa: E402
+from uavarm.core import codegen, scalar  # noqa: E402
+from uavarm.core import dynamics as dyn  # noqa: E402
+from uavarm.core import fastdyn  # noqa: E402
+from uavarm.core.chain import arm_chain  # noqa: E402
+from uavarm.core.fastdyn import (  # noqa: E402
     ChainConstants, FastDynamics, articulated_body_accel, dynamics_kernels, ee_terms_rec)
-from uavarm_core.params import ModelParams  # noqa: E402
-from uavarm_core.rotation import euler_to_rot  # noqa: E402
+from uavarm.core.params import ModelParams  # noqa: E402
+from uavarm.core.rotation import euler_to_rot  # noqa: E402
 
 HAVE_CC = codegen.find_compiler() is not None
 needs_cc = pytest.mark.skipif(not HAVE_CC, reason="no C compiler on this machine")

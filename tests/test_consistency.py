@@ -4,10 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cosim.master import Master
-from cosim.scenarios import MODES, scenario_run
-from uavarm_core.closed_loop import LoopConfig, run_loop
-from uavarm_core.reference import EXAMPLE_WAYPOINTS_FILE, SCENARIOS
+from uavarm.cosim.master import Master
+from uavarm.cosim.scenarios import MODES, scenario_run
+from uavarm.core.closed_loop import LoopConfig, run_loop
+from uavarm.core.reference import EXAMPLE_WAYPOINTS_FILE, SCENARIOS
 
 PLANT_COLUMNS = ("p.x", "p.y", "p.z", "quat.w", "quat.x", "quat.y", "quat.z", "q1", "q2",
                  "ee.p.x", "ee.p.y", "ee.p.z", "ee.euler.phi", "ee.euler.theta", "ee.euler.psi",
@@ -96,9 +96,9 @@ def test_closed_loop_converges_as_the_communication_step_shrinks():
 def test_reading_outputs_first_does_not_start_the_filters(mode):
     """Controller.output() leaves the state alone: outputs read with other inputs first (an
     FMU's start values at initialization) do not change what the loop then computes."""
-    from uavarm_core.closed_loop import reference_from_sample
-    from uavarm_core.controller import Controller, ControllerParams, Measurement, Reference
-    from uavarm_core.reference import ReferenceGenerator, ReferenceParams
+    from uavarm.core.closed_loop import reference_from_sample
+    from uavarm.core.controller import Controller, ControllerParams, Measurement, Reference
+    from uavarm.core.reference import ReferenceGenerator, ReferenceParams
 
     rp = ReferenceParams()
     rp.scenario = 2  # circle: starts at [0.3, 0, 1], away from the input start values

@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 
 from numpy_law import NumpyController
-from uavarm_core import codegen
-from uavarm_core import control_law as law
-from uavarm_core import closed_loop
-from uavarm_core.closed_loop import LoopConfig, run_loop
-from uavarm_core.controller import Controller, ControllerParams, Measurement, Reference
-from uavarm_core.rotation import euler_to_quat, euler_to_rot, rot_axis, so3_log
+from uavarm.core import codegen
+from uavarm.core import control_law as law
+from uavarm.core import closed_loop
+from uavarm.core.closed_loop import LoopConfig, run_loop
+from uavarm.core.controller import Controller, ControllerParams, Measurement, Reference
+from uavarm.core.rotation import euler_to_quat, euler_to_rot, rot_axis, so3_log
 
 TOL = 1e-12
 MODES = {"coordinated": 0, "decoupled": 2}
@@ -251,7 +251,7 @@ def test_one_kernel_serves_other_gains_and_model_parameters():
 def test_shipped_kernels_serve_the_controller(tmp_path):
     """What an FMU ships (``controller.shipped_kernels`` written as a bundle) is used as it is
     for the defaults and changed gains, and equals the kernel traced in the process."""
-    from uavarm_core.controller import shipped_kernels
+    from uavarm.core.controller import shipped_kernels
 
     (name, sources), = shipped_kernels().items()
     codegen.write_bundle(tmp_path, name, sources, compile=codegen.find_compiler() is not None)
@@ -286,8 +286,8 @@ def test_kernels_of_another_structure_are_traced_again():
 def test_controller_input_starts_need_no_plant_kernels():
     """The controller FMU's start values come from the plant's initial outputs on floats
     (no kernel traced at its instantiation): exactly what a constructed plant reports."""
-    from uavarm_core.params import PlantParams
-    from uavarm_core.plant import PlantModel, initial_outputs
+    from uavarm.core.params import PlantParams
+    from uavarm.core.plant import PlantModel, initial_outputs
 
     p = PlantParams()
     p.init.euler.psi, p.init.q1, p.arm.l2 = 0.4, 0.2, 0.3

@@ -11,9 +11,9 @@ from scipy.spatial.transform import Rotation
 
 import oracle
 from oracle import three_joint_chain
-from uavarm_core import dynamics as dyn
-from uavarm_core.chain import Chain, arm_chain
-from uavarm_core.params import ModelParams
+from uavarm.core import dynamics as dyn
+from uavarm.core.chain import Chain, arm_chain
+from uavarm.core.params import ModelParams
 
 G = 9.81
 N_STATES = 20

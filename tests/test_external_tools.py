@@ -57,7 +57,7 @@ def _run_oms(oms, ssp: Path, folder: Path, stop: float):
 
 
 def test_the_ssp_runs_in_omsimulator(oms, dist, tmp_path):
-    from cosim.ssp import write_ssp
+    from uavarm.cosim.ssp import write_ssp
 
     ssp = write_ssp(dist, tmp_path / "UAVARM.ssp")  # the tower scenario, as `uavarm build` ships it
     log, data, p = _run_oms(oms, ssp, tmp_path, OMS_STOP)
@@ -75,7 +75,7 @@ def test_the_ssp_runs_in_omsimulator(oms, dist, tmp_path):
 
 
 def test_a_waypoint_ssp_runs_in_omsimulator(oms, dist, tmp_path):
-    from cosim.ssp import write_ssp
+    from uavarm.cosim.ssp import write_ssp
 
     wp = tmp_path / "up.csv"
     wp.write_text("t,x,y,z,phi,theta,psi\n0,0,0,0.55,0,0,0\n0.3,0,0,0.6,0,0,0\n")
@@ -110,7 +110,7 @@ def test_fmucheck_passes_each_fmu(dist, tmp_path, model):
 
 def test_the_readmes_lua_script_records_only_the_chosen_signals(oms, dist, tmp_path):
     """The README's way to make OMSimulator faster runs, and records just the six EE signals."""
-    from cosim.ssp import write_ssp
+    from uavarm.cosim.ssp import write_ssp
 
     readme = (ROOT / "README.md").read_text()
     (script,) = re.findall(r"^ *```lua\n(.*?)^ *```", readme, re.S | re.M)

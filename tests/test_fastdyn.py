@@ -13,17 +13,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "fmu_src"))
 
 import pinocchio as pin  # noqa: E402
 
-from uavarm_core import dynamics as dyn  # noqa: E402
-from uavarm_core.chain import Chain, Link, arm_chain  # noqa: E402
-from uavarm_core.fastdyn import (  # noqa: E402
+from uavarm.core import dynamics as dyn  # noqa: E402
+from uavarm.core.chain import Chain, Link, arm_chain  # noqa: E402
+from uavarm.core.fastdyn import (  # noqa: E402
     FastDynamics, FastDynamicsError, articulated_body_accel, bias_force_rec, com_body_rec,
     ee_terms_rec, energy_rec, mass_matrix_rec, tool_kinematics_rec, tool_point_body_rec)
-from uavarm_core.params import ModelParams  # noqa: E402
-from uavarm_core.rotation import euler_to_rot  # noqa: E402
+from uavarm.core.params import ModelParams  # noqa: E402
+from uavarm.core.rotation import euler_to_rot  # noqa: E402
 
 G = 9.81
 N_STATES = 20
@@ -297,7 +296,7 @@ EE_FIELDS = ("p", "R", "R_BE", "r_E", "J_w", "dJ_w", "J_v", "dJ_v")
 
 
 def _check_model_terms(chain, fd, s, rtol=RTOL_MODEL):
-    """Every model-term function of ``fd`` against :mod:`uavarm_core.dynamics` at state ``s``."""
+    """Every model-term function of ``fd`` against :mod:`uavarm.core.dynamics` at state ``s``."""
     n, nv = chain.n, chain.nv
     R, p, q, xi = s["R"], s["p"], s["q"], s["xi"]
     Rt, pl, ql, xl = flat(R), p.tolist(), q.tolist(), xi.tolist()

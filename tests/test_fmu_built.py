@@ -17,8 +17,6 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from fmu_helpers import DISCARD, ERROR, open_fmu, run_steps  # noqa: E402
 
@@ -28,14 +26,14 @@ from fmpy import read_model_description, simulate_fmu  # noqa: E402
 from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
-from build_fmu import FMU_NAMES  # noqa: E402
-from uavarm_core import fmi_support  # noqa: E402
-from uavarm_core.closed_loop import LoopConfig, place_plant, run_loop  # noqa: E402
-from uavarm_core.controller import Controller, ControllerParams  # noqa: E402
-from uavarm_core.params import PlantParams  # noqa: E402
-from uavarm_core.plant import PlantModel  # noqa: E402
-from uavarm_core.reference import REF_OUTPUTS, ReferenceGenerator, ReferenceParams  # noqa: E402
-from uavarm_core.signals import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS,  # noqa: E402
+from uavarm.build import FMU_NAMES  # noqa: E402
+from uavarm.core import fmi_support  # noqa: E402
+from uavarm.core.closed_loop import LoopConfig, place_plant, run_loop  # noqa: E402
+from uavarm.core.controller import Controller, ControllerParams  # noqa: E402
+from uavarm.core.params import PlantParams  # noqa: E402
+from uavarm.core.plant import PlantModel  # noqa: E402
+from uavarm.core.reference import REF_OUTPUTS, ReferenceGenerator, ReferenceParams  # noqa: E402
+from uavarm.core.signals import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS,  # noqa: E402
                                  PLANT_OUTPUTS, STATE_NAMES, U_NAMES)
 
 SPECS = {"UAVARMPlant": fmi_support.plant_spec(), "UAVARMController": fmi_support.controller_spec(),
@@ -118,7 +116,7 @@ def test_archive_contents(built, name):
 
 
 def test_plant_and_controller_ship_their_kernels_and_the_reference_none(built):
-    from uavarm_core import codegen
+    from uavarm.core import codegen
 
     compiled = codegen.find_compiler() is not None and codegen.backend_choice() != "python"
     assert built["UAVARMPlant"].kernels == (("plant", compiled),)
@@ -143,7 +141,7 @@ def test_plant_and_controller_ship_their_kernels_and_the_reference_none(built):
 def test_controller_runs_the_shipped_kernels_for_other_parameters(built, opened, mode):
     """No trace at instantiation, and the shipped control kernels serve changed gains and
     model parameters: the FMU's outputs over steps equal the core's bit for bit."""
-    from uavarm_core.paramtools import set_param
+    from uavarm.core.paramtools import set_param
 
     values = {"mode": mode, "body.m": 1.7, "payload.m": 0.1, "coord.pos_kp": 40.0, "decoupled.kx": 12.0}
     y = PlantModel(PlantParams()).outputs()
@@ -187,7 +185,7 @@ def test_controller_runs_the_shipped_kernels_for_other_parameters(built, opened,
 def test_plant_runs_the_shipped_kernels_for_other_parameters(built, opened):
     """No trace at instantiation, and the shipped kernels serve non-default parameters: the
     FMU's steps equal the core's bit for bit."""
-    from uavarm_core.paramtools import set_param
+    from uavarm.core.paramtools import set_param
 
     values = {"payload.m": 0.2, "arm.l1": 0.2, "arm.c1": 0.1, "body.m": 1.7, "drag.lin.z": 0.0}
     core = built["UAVARMPlant"].core_module
@@ -231,7 +229,7 @@ def test_cli_runs_from_any_directory(tmp_path):
 
 
 def test_finalize_refuses_a_start_that_disagrees_with_the_slave(built):
-    from build_fmu.modeldesc import ModelDescriptionError, VarMeta, finalize_model_description
+    from uavarm.build.modeldesc import ModelDescriptionError, VarMeta, finalize_model_description
 
     spec = SPECS["UAVARMPlant"]
     meta = {v.name: VarMeta(v.unit, v.description, v.depends_on, v.initial_depends_on, start=v.start)
@@ -525,7 +523,7 @@ def _controller_inputs(k: int) -> dict[str, float]:
 
 
 def test_controller_outputs_before_first_step_equal_the_core(built, opened):
-    from uavarm_core.closed_loop import measurement_from_outputs
+    from uavarm.core.closed_loop import measurement_from_outputs
 
     inst = opened(built["UAVARMController"])
     values = _controller_inputs(3)
@@ -585,8 +583,8 @@ def test_plant_built_without_a_compiler_ships_working_python_kernels(tmp_path, m
     """The no-compiler path: only the Python kernels shipped; loaded where no compiler is
     found either, they step as the core does. (The FMU itself is not opened here: it has the
     session's build id, so this process would run the session FMU's already loaded modules.)"""
-    from build_fmu.build import PythonKernelsWarning, build_one
-    from uavarm_core import codegen
+    from uavarm.build.build import PythonKernelsWarning, build_one
+    from uavarm.core import codegen
 
     monkeypatch.setenv("UAVARM_KERNELS", "python")
     with pytest.warns(PythonKernelsWarning, match="Python kernels only"):

@@ -12,23 +12,23 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from fmu_helpers import ERROR, FMU_SRC, OK, WARNING, InProcess  # noqa: E402
 
 pytest.importorskip("pythonfmu")
 
-import uavarm_controller_slave  # noqa: E402
-import uavarm_plant_slave  # noqa: E402
-import uavarm_reference_slave  # noqa: E402
-from uavarm_core import fmi_support  # noqa: E402
-from uavarm_core.closed_loop import measurement_from_outputs  # noqa: E402
-from uavarm_core.controller import Controller, ControllerParams  # noqa: E402
-from uavarm_core.params import PlantParams  # noqa: E402
-from uavarm_core.paramtools import iter_params, set_param  # noqa: E402
-from uavarm_core.plant import PlantModel  # noqa: E402
-from uavarm_core.reference import REF_OUTPUTS, ReferenceGenerator, ReferenceParams  # noqa: E402
-from uavarm_core.signals import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS,  # noqa: E402
+from fmu_helpers import import_slave  # noqa: E402
+uavarm_controller_slave = import_slave("uavarm_controller_slave")
+uavarm_plant_slave = import_slave("uavarm_plant_slave")
+uavarm_reference_slave = import_slave("uavarm_reference_slave")
+from uavarm.core import fmi_support  # noqa: E402
+from uavarm.core.closed_loop import measurement_from_outputs  # noqa: E402
+from uavarm.core.controller import Controller, ControllerParams  # noqa: E402
+from uavarm.core.params import PlantParams  # noqa: E402
+from uavarm.core.paramtools import iter_params, set_param  # noqa: E402
+from uavarm.core.plant import PlantModel  # noqa: E402
+from uavarm.core.reference import REF_OUTPUTS, ReferenceGenerator, ReferenceParams  # noqa: E402
+from uavarm.core.signals import (CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_INPUTS,  # noqa: E402
                                  PLANT_OUTPUTS, REF_NAMES, STATE_NAMES, U_NAMES)
 
 Plant = uavarm_plant_slave.UAVARMPlant
@@ -90,13 +90,39 @@ def test_tables_match_the_core():
     assert {v.name: v.kind for v in SPECS[Ctrl].variables}["mode"] == "Integer"
 
 
-def test_slaves_load_the_source_core_without_a_stamp():
-    # No uavarm_build.json beside the scripts: the plain-named core of the source tree.
-    import uavarm_core
+def test_slaves_load_the_kit_core_without_a_stamp():
+    # No uavarm_build.json beside the scripts, and the core beside them is the installed kit's:
+    # the slaves share the kit's uavarm.core, and nothing named uavarm_core is loaded.
+    import uavarm.core
 
-    assert uavarm_plant_slave.core is uavarm_core
+    assert uavarm_plant_slave.core is uavarm.core
+    assert "uavarm_core" not in sys.modules
     s = InProcess(Plant)
-    assert any("core uavarm_core from" in m for _, m in s.messages())
+    assert any("core uavarm.core from" in m for _, m in s.messages())
+
+
+def test_slave_sources_load_their_own_core_beside_them(tmp_path):
+    # A slave copied with its boot and core to another folder (as the build stages them for
+    # pythonfmu) loads the copy beside it under the plain name, not the kit's.
+    import shutil
+
+    import uavarm.core
+
+    shutil.copytree(Path(uavarm.core.__path__[0]), tmp_path / "uavarm_core",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    for f in ("uavarm_boot.py", "uavarm_reference_slave.py"):
+        shutil.copy2(FMU_SRC / f, tmp_path / f)
+    saved = {n: sys.modules.pop(n) for n in ("uavarm_boot", "uavarm_reference_slave") if n in sys.modules}
+    try:
+        slave = import_slave("uavarm_reference_slave", tmp_path)
+        assert slave.core.__name__ == "uavarm_core" and slave.core is not uavarm.core
+        assert Path(slave.core.__path__[0]) == tmp_path / "uavarm_core"
+        assert slave.core.reference.REF_OUTPUTS == REF_OUTPUTS
+    finally:
+        for n in [n for n in sys.modules if n == "uavarm_core" or n.startswith("uavarm_core.")
+                  or n in ("uavarm_boot", "uavarm_reference_slave")]:
+            del sys.modules[n]
+        sys.modules.update(saved)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -30,8 +30,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 fmpy = pytest.importorskip("fmpy")
 pytest.importorskip("pythonfmu")
@@ -41,7 +39,7 @@ from fmpy import read_model_description, simulate_fmu  # noqa: E402
 from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE  # noqa: E402
 from fmpy.logging import addLoggerProxy  # noqa: E402
 
-from build_fmu import FMU_NAMES  # noqa: E402
+from uavarm.build import FMU_NAMES  # noqa: E402
 from fmu_helpers import open_fmu  # noqa: E402
 from test_native_host import build_with_loader, compile_host, run_host, unzip  # noqa: E402
 

@@ -9,9 +9,9 @@ from scipy.linalg import expm
 from scipy.spatial.transform import Rotation
 
 import oracle
-from uavarm_core import dynamics as dyn
-from uavarm_core.chain import arm_chain, dh_forward, dh_table
-from uavarm_core.params import ModelParams
+from uavarm.core import dynamics as dyn
+from uavarm.core.chain import arm_chain, dh_forward, dh_table
+from uavarm.core.params import ModelParams
 
 N_STATES = 20
 

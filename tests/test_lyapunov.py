@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from uavarm_core import scalar
-from uavarm_core.lyapunov import (
+from uavarm.core import scalar
+from uavarm.core.lyapunov import (
     attitude_error,
     paper_errors,
     paper_lyapunov,

@@ -10,9 +10,9 @@ import tempfile
 import numpy as np
 import pytest
 
-from cosim.config import ConfigError, FMUConfig, InputSignal, MasterConfig
-from cosim.master import AlgebraicLoopError, Master, MasterError, connect_by_name, exchange_plan
-from uavarm_core.signals import REF_NAMES, STATE_NAMES
+from uavarm.cosim.config import ConfigError, FMUConfig, InputSignal, MasterConfig
+from uavarm.cosim.master import AlgebraicLoopError, Master, MasterError, connect_by_name, exchange_plan
+from uavarm.core.signals import REF_NAMES, STATE_NAMES
 
 
 class _Inst:

@@ -13,11 +13,11 @@ import math
 import numpy as np
 import pytest
 
-from cosim.config import GAUSS_SEIDEL, JACOBI, InputSignal
-from cosim.instance import LoggedSlave
-from cosim.master import Master, _load, _split, exchange_plan
-from cosim.scenarios import scenario_run
-from uavarm_core.signals import REF_NAMES
+from uavarm.cosim.config import GAUSS_SEIDEL, JACOBI, InputSignal
+from uavarm.cosim.instance import LoggedSlave
+from uavarm.cosim.master import Master, _load, _split, exchange_plan
+from uavarm.cosim.scenarios import scenario_run
+from uavarm.core.signals import REF_NAMES
 
 
 def _per_variable_run(cfg):

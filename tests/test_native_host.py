@@ -20,15 +20,13 @@ from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 fmpy = pytest.importorskip("fmpy")
 pytest.importorskip("pythonfmu")
 from fmpy import read_model_description  # noqa: E402
 
-from build_fmu import FMU_NAMES, build_all  # noqa: E402
-from build_fmu.native import (FMI2_CS_FUNCTIONS, SKIP_VARIABLE, NativeBuildError,  # noqa: E402
+from uavarm.build import FMU_NAMES, build_all  # noqa: E402
+from uavarm.build.native import (FMI2_CS_FUNCTIONS, SKIP_VARIABLE, NativeBuildError,  # noqa: E402
                               add_native_loader, native_step, real_binary_name)
 from fmu_helpers import open_fmu  # noqa: E402
 

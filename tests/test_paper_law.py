@@ -10,14 +10,14 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from oracle import tool_pose_in_body
-from uavarm_core import dynamics
-from uavarm_core.chain import arm_chain
-from uavarm_core.closed_loop import LoopConfig, run_loop
-from uavarm_core.controller import Controller, ControllerParams, Measurement, Reference
-from uavarm_core.fastdyn import FastDynamics
-from uavarm_core.lyapunov import paper_lyapunov
-from uavarm_core.paper_law import advance_attitude_reference, paper_terms
-from uavarm_core.paramtools import ParameterError
+from uavarm.core import dynamics
+from uavarm.core.chain import arm_chain
+from uavarm.core.closed_loop import LoopConfig, run_loop
+from uavarm.core.controller import Controller, ControllerParams, Measurement, Reference
+from uavarm.core.fastdyn import FastDynamics
+from uavarm.core.lyapunov import paper_lyapunov
+from uavarm.core.paper_law import advance_attitude_reference, paper_terms
+from uavarm.core.paramtools import ParameterError
 
 GAINS = {"paper.lam_p": 1.3, "paper.lam_att": 2.1, "paper.k_p": 1.7, "paper.k_att": 3.2,
          "paper.gamma": 0.9}
@@ -314,7 +314,7 @@ def test_every_mode_reports_the_same_V1_V3_and_its_own_V2():
 
 
 def test_full_tau_adds_the_lateral_forces_and_needs_paper_mode():
-    from uavarm_core.paper_law import LateralForceDynamics
+    from uavarm.core.paper_law import LateralForceDynamics
 
     chain = arm_chain(ControllerParams())
     fast = FastDynamics(chain, 9.81)

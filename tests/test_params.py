@@ -6,8 +6,8 @@ import re
 
 import pytest
 
-from uavarm_core.params import ModelParams, PlantParams, validate_model_params, validate_plant_params
-from uavarm_core.paramtools import ParameterError, iter_params, set_param
+from uavarm.core.params import ModelParams, PlantParams, validate_model_params, validate_plant_params
+from uavarm.core.paramtools import ParameterError, iter_params, set_param
 
 # docs/model.md, "Parameters", copied literally: name -> (default, unit).
 MODEL_MD_TABLE = {

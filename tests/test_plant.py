@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from uavarm_core.params import PlantParams
-from uavarm_core.paramtools import set_param
-from uavarm_core.plant import PlantError, PlantModel
-from uavarm_core.rotation import quat_to_rot
-from uavarm_core.rotors import RotorSet, allocation_matrix
+from uavarm.core.params import PlantParams
+from uavarm.core.paramtools import set_param
+from uavarm.core.plant import PlantError, PlantModel
+from uavarm.core.rotation import quat_to_rot
+from uavarm.core.rotors import RotorSet, allocation_matrix
 
 
 def params(**values) -> PlantParams:
@@ -33,7 +33,7 @@ def momenta(plant: PlantModel):
     """Linear momentum and angular momentum about the world origin, both in W."""
     x, L = plant.x, plant.layout
     R = quat_to_rot(np.array(x[L.quat]))
-    from uavarm_core.dynamics import mass_matrix
+    from uavarm.core.dynamics import mass_matrix
 
     h = mass_matrix(plant.chain, np.array(x[L.q])) @ np.array(x[L.xi])
     P = R @ h[:3]
@@ -165,7 +165,7 @@ def test_leaving_the_validity_envelope_ends_the_step():
 
 def test_fast_and_readable_dynamics_integrate_alike():
     """The plant on the numpy reference model follows the plant on the generated ABA."""
-    from uavarm_core.dynamics import ReferenceDynamics
+    from uavarm.core.dynamics import ReferenceDynamics
 
     p = params(**MOVING)
     fast = PlantModel(p)
@@ -178,11 +178,11 @@ def test_fast_and_readable_dynamics_integrate_alike():
 
 
 # ------------------------------------------------------------------------------ generated step
-from uavarm_core import codegen, signals  # noqa: E402
-from uavarm_core.chain import Chain, Link, arm_chain  # noqa: E402
-from uavarm_core.fastdyn import FastDynamics  # noqa: E402
-from uavarm_core.plant import output_names, plant_kernels, plant_library  # noqa: E402
-from uavarm_core.rotation import rot_to_euler  # noqa: E402
+from uavarm.core import codegen, signals  # noqa: E402
+from uavarm.core.chain import Chain, Link, arm_chain  # noqa: E402
+from uavarm.core.fastdyn import FastDynamics  # noqa: E402
+from uavarm.core.plant import output_names, plant_kernels, plant_library  # noqa: E402
+from uavarm.core.rotation import rot_to_euler  # noqa: E402
 
 HAVE_CC = codegen.find_compiler() is not None
 BUSY_U = [19.0, 0.02, -0.015, 0.004, 0.08, -0.06]
@@ -245,7 +245,7 @@ def test_c_and_python_plant_kernels_agree_bit_for_bit():
 
 
 def test_other_parameters_use_the_same_kernels_and_match_the_readable_model():
-    from uavarm_core.dynamics import ReferenceDynamics
+    from uavarm.core.dynamics import ReferenceDynamics
 
     base = PlantModel(params(**MOVING))
     p = params(**MOVING, **{"payload.m": 0.25, "arm.l1": 0.22, "arm.c1": 0.1, "arm.m2": 0.14,
@@ -273,7 +273,7 @@ def _three_joint_chain(p, x_offset=0.0):
 
 
 def test_a_three_joint_plant_steps_and_names_its_joints():
-    from uavarm_core.dynamics import ReferenceDynamics
+    from uavarm.core.dynamics import ReferenceDynamics
 
     p = params(**MOVING)
     chain = _three_joint_chain(p)

@@ -10,9 +10,8 @@ import pytest
 from numpy.testing import assert_allclose
 from scipy.spatial.transform import Rotation
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from cosim import plots  # noqa: E402
+from uavarm.cosim import plots  # noqa: E402
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PLANT_FILES = {"ee_path_3d.png", "uav_attitude.png", "joints.png", "inputs.png"}
@@ -274,9 +273,9 @@ def test_arm_points_reach_the_ee_of_the_synthetic_result(result):
 
 
 def test_arm_points_match_the_core_kinematics():
-    from uavarm_core.chain import arm_chain
-    from uavarm_core.dynamics import ee_pose
-    from uavarm_core.params import ModelParams
+    from uavarm.core.chain import arm_chain
+    from uavarm.core.dynamics import ee_pose
+    from uavarm.core.params import ModelParams
 
     params = ModelParams()
     params.arm.d0, params.arm.l1, params.arm.l2 = 0.08, 0.2, 0.33
@@ -292,7 +291,7 @@ def test_arm_points_match_the_core_kinematics():
 
 
 def test_defaults_match_the_parameter_dataclasses():
-    from uavarm_core.params import ModelParams
+    from uavarm.core.params import ModelParams
 
     m = ModelParams()
     assert plots.DEFAULT_LIMITS == {"f_max": m.rotor.f_max, "tau_max": m.arm.tau_max}
@@ -315,7 +314,7 @@ def _labels(fig):
 
 
 def test_error_statistics_cover_the_given_window_as_the_summary_does(result):
-    from cosim.metrics import ee_metrics
+    from uavarm.cosim.metrics import ee_metrics
 
     window = (6.0, 8.5)
     fig = plots._fig_ee_errors(plots._Columns(result), "", plots.DEFAULT_LIMITS, window=window)

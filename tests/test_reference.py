@@ -14,10 +14,9 @@ import pytest
 from scipy.integrate import quad
 
 _REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(_REPO, "fmu_src"))
 
-from uavarm_core.paramtools import ParameterError, iter_params, set_param  # noqa: E402
-from uavarm_core.reference import (  # noqa: E402
+from uavarm.core.paramtools import ParameterError, iter_params, set_param  # noqa: E402
+from uavarm.core.reference import (  # noqa: E402
     EXAMPLE_WAYPOINTS_FILE,
     PITCH_LIMIT,
     REF_OUTPUT_INFO,
@@ -40,7 +39,7 @@ from uavarm_core.reference import (  # noqa: E402
     tower_phases,
     validate_reference_params,
 )
-from uavarm_core.rotation import euler_to_rot  # noqa: E402
+from uavarm.core.rotation import euler_to_rot  # noqa: E402
 
 DEG = math.pi / 180.0
 HOME = np.array([0.0, 0.0, 0.55])

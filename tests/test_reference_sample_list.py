@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from uavarm_core.paramtools import set_param
-from uavarm_core.reference import EXAMPLE_WAYPOINTS_FILE, SCENARIOS, ReferenceGenerator, ReferenceParams
+from uavarm.core.paramtools import set_param
+from uavarm.core.reference import EXAMPLE_WAYPOINTS_FILE, SCENARIOS, ReferenceGenerator, ReferenceParams
 
 
 def _params(**values):

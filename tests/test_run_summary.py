@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cosim.cli import summary, time_lines
-from cosim.master import FmuTimes, RunResult, RunTimes
+from uavarm.cosim.cli import summary, time_lines
+from uavarm.cosim.master import FmuTimes, RunResult, RunTimes
 
 
 def _result():

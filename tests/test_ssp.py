@@ -18,12 +18,12 @@ from fmpy import read_model_description  # noqa: E402
 from fmpy.ssp.simulation import simulate_ssp  # noqa: E402
 from fmpy.ssp.ssd import read_ssd  # noqa: E402
 
-from cosim.master import Master, connect_by_name  # noqa: E402
-from cosim.scenarios import FMU_FILES, ScenarioError, scenario_run  # noqa: E402
-from cosim.ssp import (SSD_ENTRY, SSV_RESOURCE, SSPError, fmpy_parameter_set,  # noqa: E402
+from uavarm.cosim.master import Master, connect_by_name  # noqa: E402
+from uavarm.cosim.scenarios import FMU_FILES, ScenarioError, scenario_run  # noqa: E402
+from uavarm.cosim.ssp import (SSD_ENTRY, SSV_RESOURCE, SSPError, fmpy_parameter_set,  # noqa: E402
                        read_default_experiment, read_parameters, run_ssp, scenario_parameters,
                        validate_ssp, write_ssp)
-from uavarm_core.reference import get_scenario  # noqa: E402
+from uavarm.core.reference import get_scenario  # noqa: E402
 
 # The master option that replicates FMPy's SSP master (Jacobi already records before the
 # exchange; see the test below).

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.check_steps import check_steps
-from cosim.config import FMUConfig, MasterConfig
-from cosim.master import Master
-from cosim.scenarios import ScenarioError, reference_start
-from cosim.values import with_article
+from uavarm.cosim.check_steps import check_steps
+from uavarm.cosim.config import FMUConfig, MasterConfig
+from uavarm.cosim.master import Master
+from uavarm.cosim.scenarios import ScenarioError, reference_start
+from uavarm.cosim.values import with_article
 
 EXAMPLE = "uavarm_core/data/waypoints_example.csv"  # in the Reference FMU's resources
 ROWS = "t,x,y,z,phi,theta,psi\n0,0,0,0.55,0,0,0\n0.01,0,0,0.56,0,0,0.2\n"

@@ -17,13 +17,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.master import Master, MasterSession
-from cosim.scenarios import scenario_run
-from cosim.sweep import (METRICS, Choice, Normal, Sample, Study, SweepError, Uniform,
+from uavarm.cosim.master import Master, MasterSession
+from uavarm.cosim.scenarios import scenario_run
+from uavarm.cosim.sweep import (METRICS, Choice, Normal, Sample, Study, SweepError, Uniform,
                          draw_samples, evaluate_sample, parse_distribution, parse_pass, passes,
                          read_rows, run_sweep, summarize)
-from uavarm_core.paramtools import set_param
-from uavarm_core.reference import ReferenceGenerator, ReferenceParams, tower_phases
+from uavarm.core.paramtools import set_param
+from uavarm.core.reference import ReferenceGenerator, ReferenceParams, tower_phases
 
 ROOT = Path(__file__).resolve().parents[1]
 T_END = 1.2  # wrist measures from 1 s
@@ -152,7 +152,7 @@ def test_the_steady_wind_adds_to_every_scenario_and_to_the_tower_gust():
 
 
 def test_the_reference_fmu_declares_the_steady_wind_with_unit_and_description():
-    from uavarm_core.fmi_support import reference_spec
+    from uavarm.core.fmi_support import reference_spec
 
     spec = {v.name: v for v in reference_spec().variables}
     for k in "xyz":
@@ -292,7 +292,7 @@ def test_rows_are_on_disk_with_the_spec_version_and_guids(clean, dist):
 
 
 def test_sample_k_equals_uavarm_run_with_the_same_set_values(clean, dist, tmp_path):
-    from cosim.cli import run_scenario
+    from uavarm.cosim.cli import run_scenario
 
     row = clean[1].rows[3]
     sample = next(s for s in draw_samples(clean[1].study) if s.id == 3)

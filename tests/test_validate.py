@@ -7,7 +7,7 @@ import zipfile
 
 import pytest
 
-from cosim import validate
+from uavarm.cosim import validate
 
 
 def _copy_with_model_description(src, dst, edit):

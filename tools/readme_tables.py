@@ -12,12 +12,11 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "fmu_src"))
 
-from uavarm_core.controller import ControllerParams  # noqa: E402
-from uavarm_core.params import ModelParams, PlantParams  # noqa: E402
-from uavarm_core.paramtools import iter_params  # noqa: E402
-from uavarm_core.reference import ReferenceParams  # noqa: E402
+from uavarm.core.controller import ControllerParams  # noqa: E402
+from uavarm.core.params import ModelParams, PlantParams  # noqa: E402
+from uavarm.core.paramtools import iter_params  # noqa: E402
+from uavarm.core.reference import ReferenceParams  # noqa: E402
 
 
 def _table(obj, include=None, exclude=()) -> str:

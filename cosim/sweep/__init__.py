@@ -6,7 +6,7 @@ values depend on the study and its id only, never on the workers or the order in
 finish. The samples run as Dask tasks on worker processes (the FMUs hold the GIL, so threads
 would not help). The client ships the FMU files to the workers in a worker plugin
 (:class:`FmuShipment`); each worker writes them to its own folder, instantiates them once
-and reuses the instances for every sample it runs (:class:`cosim.master.MasterSession`,
+and reuses the instances for every sample it runs (:class:`uavarm.cosim.master.MasterSession`,
 ``fmi2Reset`` between samples). A sample's row is the metrics that ``uavarm run`` reports for
 the same ``--set`` values.
 

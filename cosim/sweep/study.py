@@ -160,10 +160,10 @@ def parse_distribution(text: str, name: str = "--vary") -> Uniform | Normal | Ch
 
 def _known_parameters() -> dict[str, set]:
     """Settable parameter names of each FMU instance (they are the core's dataclass names)."""
-    from uavarm_core.controller import ControllerParams
-    from uavarm_core.params import PlantParams
-    from uavarm_core.paramtools import iter_params
-    from uavarm_core.reference import ReferenceParams
+    from uavarm.core.controller import ControllerParams
+    from uavarm.core.params import PlantParams
+    from uavarm.core.paramtools import iter_params
+    from uavarm.core.reference import ReferenceParams
 
     return {"plant": {p.name for p in iter_params(PlantParams())},
             "controller": {p.name for p in iter_params(ControllerParams())},
@@ -172,10 +172,10 @@ def _known_parameters() -> dict[str, set]:
 
 def parameter_label(name: str) -> str:
     """``"plant.payload.m [kg]"``: a varied parameter with its unit, for plot axes."""
-    from uavarm_core.controller import ControllerParams
-    from uavarm_core.params import PlantParams
-    from uavarm_core.paramtools import iter_params
-    from uavarm_core.reference import ReferenceParams
+    from uavarm.core.controller import ControllerParams
+    from uavarm.core.params import PlantParams
+    from uavarm.core.paramtools import iter_params
+    from uavarm.core.reference import ReferenceParams
 
     inst, _, param = name.partition(".")
     tree = {"plant": PlantParams, "controller": ControllerParams, "reference": ReferenceParams}.get(inst)
@@ -262,7 +262,7 @@ class Study:
 
     def validate(self) -> None:
         """Raise :class:`SweepError` for anything that would make the study fail."""
-        from uavarm_core.reference import SCENARIO_BY_NAME
+        from uavarm.core.reference import SCENARIO_BY_NAME
 
         from ..scenarios import MODES
 
@@ -279,7 +279,7 @@ class Study:
         if self.t_end is not None and not self.t_end > 0.0:
             raise SweepError(f"--t-end {self.t_end!r}: must be > 0")
         if self.t_end is not None:
-            from uavarm_core.closed_loop import measurement_window
+            from uavarm.core.closed_loop import measurement_window
 
             t_from, _ = measurement_window(self.scenario, self.t_end)
             if self.t_end <= t_from:

@@ -70,9 +70,9 @@ def _fmu_sample(study: Study, sample: Sample, dist: Path, session) -> dict:
 
 
 def _core_sample(study: Study, sample: Sample) -> dict:
-    from uavarm_core.closed_loop import LoopConfig, measurement_window, run_loop, tracking_metrics
-    from uavarm_core.params import PlantParams
-    from uavarm_core.paramtools import get_param, set_param
+    from uavarm.core.closed_loop import LoopConfig, measurement_window, run_loop, tracking_metrics
+    from uavarm.core.params import PlantParams
+    from uavarm.core.paramtools import get_param, set_param
 
     from ..scenarios import MODES
 
@@ -166,7 +166,7 @@ class FmuShipment(WorkerPlugin):
     """The FMU files, carried to every worker (also to those that join or restart later).
 
     On a worker the files go to a folder of the worker's own (nothing is assumed of a shared
-    disk) and one :class:`cosim.master.MasterSession` per FMU set serves every sample the
+    disk) and one :class:`uavarm.cosim.master.MasterSession` per FMU set serves every sample the
     worker runs, for as long as the worker process lives.
 
     Parameters

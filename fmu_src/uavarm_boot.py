@@ -150,7 +150,8 @@ def load_bundled(slave_file, name="uavarm_core", submodules=()):
     tests, or pythonfmu reading the variables at build time) ``name`` is loaded from beside the
     slave under its plain name. When that folder is the installed kit's own package (the
     kit's sources, ``uavarm.core``), that package is returned, so that the slave and the kit
-    share one core in the process. Nothing is looked up on ``sys.path``.
+    share one core in the process. Only when nothing is beside ``slave_file`` is ``name``
+    imported by its plain name (see below).
 
     Raises
     ------
@@ -160,7 +161,14 @@ def load_bundled(slave_file, name="uavarm_core", submodules=()):
     here = Path(slave_file).resolve().parent
     stamp = _stamp(here)
     if stamp is None:
-        mod = _kit_package(here, name) or _load_from_file(here, name, name)
+        mod = _kit_package(here, name)
+        if mod is None and ((here / name).is_dir() or (here / f"{name}.py").is_file()):
+            mod = _load_from_file(here, name, name)
+        if mod is None:
+            # Nothing beside __file__: the pythonfmu wrapper re-executes a slave module that a
+            # freed instance of the same FMU left in sys.modules, with that instance's (deleted)
+            # folder as __file__. Its own folder is on sys.path then (the wrapper put it there).
+            mod = importlib.import_module(name)
         for sub in submodules:
             importlib.import_module(f"{mod.__name__}.{sub}")
         return mod

@@ -54,7 +54,8 @@ def aba_us() -> float:
     global _aba_call
     if _aba_call is None:
         import pinocchio as pin
-        from oracle import pin_config, pinocchio_model
+        from tests_oracle import oracle
+        pin_config, pinocchio_model = oracle().pin_config, oracle().pinocchio_model
 
         chain = arm_chain(ModelParams())
         model = pinocchio_model(chain)

@@ -118,8 +118,8 @@ def aba_timer():
         import pinocchio as pin
     except ImportError:
         return None
-    sys.path.insert(0, str(ROOT / "tests"))
-    from oracle import pin_config, pinocchio_model
+    from tests_oracle import oracle
+    pin_config, pinocchio_model = oracle().pin_config, oracle().pinocchio_model
 
     chain = arm_chain(ModelParams())
     model = pinocchio_model(chain)

@@ -34,8 +34,8 @@ def aba_us() -> float:
         import pinocchio as pin
     except ImportError:
         return float("nan")
-    sys.path.insert(0, str(ROOT / "tests"))
-    from oracle import pin_config, pinocchio_model
+    from tests_oracle import oracle
+    pin_config, pinocchio_model = oracle().pin_config, oracle().pinocchio_model
     from uavarm.core.chain import arm_chain
     from uavarm.core.params import ModelParams
     from uavarm.core.rotation import euler_to_rot

@@ -33,6 +33,7 @@ from xml.sax.saxutils import escape as xml_escape
 
 from fmpy import read_model_description
 
+from .. import __version__
 from .scenarios import FMU_FILES, fmu_paths, scenario_run
 from .values import fmi_value
 
@@ -67,6 +68,10 @@ ET.register_namespace("uavarm", ANNOTATION_NS)
 
 class SSPError(ValueError):
     """An SSP that cannot be written or read as the kit writes it; the message says why."""
+
+
+# The kit and its installed version (pyproject.toml), in the SSD and the SSV.
+GENERATION_TOOL = f"UAVARM {__version__} (uavarm.cosim.ssp)"
 
 
 def _q(prefix: str, tag: str) -> str:
@@ -291,7 +296,7 @@ def _ssd_tree(mds, cfg, scenario, mode, units):
     root = ET.Element(_q("ssd", "SystemStructureDescription"), {
         "version": "1.0", "name": "UAVARM",
         "description": f"UAVARM flying arm: plant, controller ({mode}) and reference ({scenario} scenario)",
-        "generationTool": "UAVARM cosim.ssp",
+        "generationTool": GENERATION_TOOL,
     })
     system = ET.SubElement(root, _q("ssd", "System"), name="UAVARM")
     bindings = ET.SubElement(system, _q("ssd", "ParameterBindings"))
@@ -352,7 +357,7 @@ def _ssd_tree(mds, cfg, scenario, mode, units):
 
 def _ssv_tree(mds, parameters, units, set_name):
     root = ET.Element(_q("ssv", "ParameterSet"), {"version": "1.0", "name": set_name,
-                                                   "generationTool": "UAVARM cosim.ssp"})
+                                                   "generationTool": GENERATION_TOOL})
     params_el = ET.SubElement(root, _q("ssv", "Parameters"))
     used_units = set()
     for name, md in mds.items():

@@ -68,13 +68,13 @@ def _stamp(here):
 
 
 def kit_version(slave_file):
-    """The kit version the FMU beside ``slave_file`` was built with (its stamp), else the
-    installed kit's, else ``"unknown"``.
+    """The kit version the FMU of ``slave_file`` (a file in its ``resources/``) was built with
+    (its stamp), else the installed kit's, else ``"unknown"``.
 
     The build stamps the version into ``uavarm_build.json``: an FMU cannot read the metadata
     of a kit that need not be installed where it runs.
     """
-    stamp = _stamp(Path(slave_file).resolve().parent)
+    stamp = _stamp(_slave_folder(slave_file))
     if stamp is not None and stamp.get("kit_version"):
         return str(stamp["kit_version"])
     from importlib.metadata import PackageNotFoundError, version
@@ -133,6 +133,25 @@ def _kit_package(here, name):
     return importlib.import_module(kit_name)
 
 
+def _slave_folder(slave_file):
+    """The folder of the slave script ``slave_file``.
+
+    The pythonfmu wrapper re-executes a slave module that a freed instance of the same FMU
+    left in ``sys.modules``, with that instance's ``__file__``, whose folder the host may have
+    deleted since (FMPy's ``simulate_fmu`` does). The new instance's ``resources/`` is then
+    first on ``sys.path`` (the wrapper put it there), holding a file of the same, build-unique
+    name: that folder is the slave's.
+    """
+    path = Path(slave_file).resolve()
+    if path.is_file():
+        return path.parent
+    for entry in sys.path:
+        candidate = Path(entry or ".") / path.name
+        if candidate.is_file():
+            return candidate.resolve().parent
+    return path.parent
+
+
 def load_bundled(slave_file, name="uavarm_core", submodules=()):
     """Return the package or module ``name`` bundled beside ``slave_file``, loaded under a
     build-unique name.
@@ -158,16 +177,13 @@ def load_bundled(slave_file, name="uavarm_core", submodules=()):
     CoreMismatchError
         If the package's ``_build_id`` differs from the build id in the stamp.
     """
-    here = Path(slave_file).resolve().parent
+    here = _slave_folder(slave_file)
     stamp = _stamp(here)
     if stamp is None:
         mod = _kit_package(here, name)
         if mod is None and ((here / name).is_dir() or (here / f"{name}.py").is_file()):
             mod = _load_from_file(here, name, name)
-        if mod is None:
-            # Nothing beside __file__: the pythonfmu wrapper re-executes a slave module that a
-            # freed instance of the same FMU left in sys.modules, with that instance's (deleted)
-            # folder as __file__. Its own folder is on sys.path then (the wrapper put it there).
+        if mod is None:  # nothing beside the slave, and not found on sys.path either
             mod = importlib.import_module(name)
         for sub in submodules:
             importlib.import_module(f"{mod.__name__}.{sub}")
@@ -255,7 +271,7 @@ class CoreSlave(Fmi2Slave):
         self.modelName = spec.model_name
         self.description = spec.description
         self.author = KIT_AUTHOR
-        self.version = kit_version(Path(list(core.__path__)[0]).parent / STAMP_FILE)
+        self.version = kit_version(Path(self.resources or ".") / STAMP_FILE)
         self.default_experiment = DefaultExperiment(**spec.default_experiment)
         self._spec = spec
         self._params_factory = params_factory

@@ -13,7 +13,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def uavarm(*args, cwd=None):
-    proc = subprocess.run([sys.executable, "-m", "cosim", *map(str, args)], capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "uavarm.cosim", *map(str, args)], capture_output=True,
                           text=True, cwd=cwd or ROOT, timeout=600)
     return proc.returncode, proc.stdout + proc.stderr
 
@@ -178,7 +178,7 @@ def test_a_short_run_says_it_ends_before_the_window(cli_dist, tmp_path):
 
 def test_no_progress_bar_when_stderr_is_not_a_terminal(cli_dist, tmp_path):
     # ~2.5 s of run: the bar would appear after 1 s on a terminal
-    proc = subprocess.run([sys.executable, "-m", "cosim", "--dist", str(cli_dist), "run", "hover",
+    proc = subprocess.run([sys.executable, "-m", "uavarm.cosim", "--dist", str(cli_dist), "run", "hover",
                            "--t-end", "2.5", "--no-plots", "--out", str(tmp_path)],
                           capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr

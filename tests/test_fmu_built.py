@@ -219,8 +219,7 @@ def test_plant_runs_the_shipped_kernels_for_other_parameters(built, opened):
 def test_cli_runs_from_any_directory(tmp_path):
     import subprocess
 
-    script = Path(__file__).resolve().parents[1] / "build_fmu"
-    proc = subprocess.run([sys.executable, str(script), "--out", "out", "--only", "UAVARMReference"],
+    proc = subprocess.run([sys.executable, "-m", "uavarm.build", "--out", "out", "--only", "UAVARMReference"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
@@ -240,6 +239,24 @@ def test_finalize_refuses_a_start_that_disagrees_with_the_slave(built):
     meta["body.m"] = VarMeta("kg", "UAV body mass", start=2.5)
     with pytest.raises(ModelDescriptionError, match="body.m: declared start 2.5 disagrees"):
         finalize_model_description(xml, meta, **kwargs)
+
+
+@pytest.mark.parametrize("name", FMU_NAMES)
+def test_fmu_carries_the_installed_kit_version(built, name):
+    # One version, pyproject.toml's, as installed: in version, generationTool and the stamp
+    # the slave reads it from at run time (the FMU cannot read the kit's metadata).
+    import json
+    import xml.etree.ElementTree as ET
+    from importlib.metadata import version
+
+    kit = version("uavarm")
+    assert kit and kit[0].isdigit()
+    with zipfile.ZipFile(built[name].path) as zf:
+        root = ET.fromstring(zf.read("modelDescription.xml"))
+        stamp = json.loads(zf.read("resources/uavarm_build.json"))
+    assert root.get("version") == kit
+    assert root.get("generationTool").startswith(f"UAVARM {kit} (PythonFMU ")
+    assert stamp["kit_version"] == kit and built[name].version == kit
 
 
 @pytest.mark.parametrize("name", FMU_NAMES)
@@ -291,8 +308,30 @@ def test_plant_initial_outputs_depend_on_parameters_only(built):
 # Loading: each FMU runs its own bundled core
 # ---------------------------------------------------------------------------------------------
 
+def test_an_instance_after_a_freed_one_whose_folder_is_gone_keeps_its_build_core(built):
+    # The pythonfmu wrapper re-executes the slave module that a freed instance left in
+    # sys.modules, with that instance's __file__; close() has deleted its folder. The slave
+    # must still find its stamp (in the new instance's resources/) and its build-unique core,
+    # not import a plain-named uavarm_core from the path.
+    fmu = built["UAVARMReference"]
+    first = open_fmu(fmu.path, "first")
+    first.initialize()
+    first.close()
+    assert not first.unzip_dir.exists()
+    second = open_fmu(fmu.path, "second")
+    try:
+        second.initialize()
+        assert [m for _, m in second.messages if " core " in m][0].startswith(
+            f"UAVARMReference {fmu.version}: core {fmu.core_module} from ")
+        assert "uavarm_core" not in sys.modules
+        second.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
+        assert all(math.isfinite(x) for x in second.get(second.names("output")))
+    finally:
+        second.close()
+
+
 def test_each_fmu_loads_its_bundled_core(built, opened):
-    import uavarm_core  # the source tree's copy, imported by the tier-1 tests too
+    import uavarm.core  # the kit's copy, imported by the tier-1 tests too
 
     # Other tests of this session may have loaded an FMU of the same build (same content, same
     # build id) from another folder first; the core is then shared under its build-unique name.
@@ -309,7 +348,7 @@ def test_each_fmu_loads_its_bundled_core(built, opened):
         loaded_from = Path(next(iter(mod.__path__)))
         assert loaded_from.parts[-2:] == ("resources", "uavarm_core")
         assert lines[0].endswith(str(loaded_from))
-        assert mod is not uavarm_core
+        assert mod is not uavarm.core
         assert sys.modules[f"{fmu.core_module}.fmi_support"].__file__.startswith(str(loaded_from))
 
 

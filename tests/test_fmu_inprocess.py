@@ -92,11 +92,11 @@ def test_tables_match_the_core():
 
 def test_slaves_load_the_kit_core_without_a_stamp():
     # No uavarm_build.json beside the scripts, and the core beside them is the installed kit's:
-    # the slaves share the kit's uavarm.core, and nothing named uavarm_core is loaded.
+    # the slaves share the kit's uavarm.core.
     import uavarm.core
 
     assert uavarm_plant_slave.core is uavarm.core
-    assert "uavarm_core" not in sys.modules
+    assert uavarm_reference_slave.core is uavarm.core and uavarm_controller_slave.core is uavarm.core
     s = InProcess(Plant)
     assert any("core uavarm.core from" in m for _, m in s.messages())
 
@@ -112,15 +112,17 @@ def test_slave_sources_load_their_own_core_beside_them(tmp_path):
                     ignore=shutil.ignore_patterns("__pycache__"))
     for f in ("uavarm_boot.py", "uavarm_reference_slave.py"):
         shutil.copy2(FMU_SRC / f, tmp_path / f)
-    saved = {n: sys.modules.pop(n) for n in ("uavarm_boot", "uavarm_reference_slave") if n in sys.modules}
+    def ours(n):
+        return n in ("uavarm_boot", "uavarm_reference_slave", "uavarm_core") or n.startswith("uavarm_core.")
+
+    saved = {n: sys.modules.pop(n) for n in list(sys.modules) if ours(n)}
     try:
         slave = import_slave("uavarm_reference_slave", tmp_path)
         assert slave.core.__name__ == "uavarm_core" and slave.core is not uavarm.core
         assert Path(slave.core.__path__[0]) == tmp_path / "uavarm_core"
         assert slave.core.reference.REF_OUTPUTS == REF_OUTPUTS
     finally:
-        for n in [n for n in sys.modules if n == "uavarm_core" or n.startswith("uavarm_core.")
-                  or n in ("uavarm_boot", "uavarm_reference_slave")]:
+        for n in [n for n in sys.modules if ours(n)]:
             del sys.modules[n]
         sys.modules.update(saved)
 

@@ -35,12 +35,14 @@ CITED = r"(?<![\w./*-])((?:\.\.?/)?(?:[\w.-]+/)*[\w-]+\.(?:md|py|c|h|toml))(?![\
 SKIP_DIRS = {".git", ".venv", "dist", "build", "results", "__pycache__", ".pytest_cache", "node_modules"}
 # Files that are not the kit's and are named as such: written into an FMU at build time, or
 # part of another project (the FMI standard, CPython, fmu-manipulation-toolbox).
-NOT_OURS = {"uavarm_core/_build_id.py": "written into each FMU by build_fmu",
-            "_build_id.py": "written into each FMU by build_fmu",
+NOT_OURS = {"uavarm_core/_build_id.py": "written into each FMU by uavarm.build",
+            "_build_id.py": "written into each FMU by uavarm.build",
             "Python.h": "CPython's C API", "site.py": "CPython's site module",
             "math.h": "the C standard library's header",
             "fmi2TypesPlatform.h": "FMI 2.0 standard headers", "fmi2FunctionTypes.h": "FMI 2.0 standard headers",
-            "container/container.c": "fmu-manipulation-toolbox's container source"}
+            "container/container.c": "fmu-manipulation-toolbox's container source",
+            "study.toml": "a study file the user writes for uavarm sweep --spec",
+            "results/sweep_circle_coordinated/study.toml": "the copy of the study a sweep writes"}
 
 
 def _repository_files() -> list[Path]:
@@ -160,6 +162,7 @@ def test_readme_python_blocks_run(readme_cwd, index):
 def _sh_commands():
     out = []
     for block in _fenced("sh"):
+        block = re.sub(r"\\\n\s*", " ", block)  # a command continued on the next line
         for line in block.splitlines():
             line = line.split(" #", 1)[0].strip()
             if line.startswith("uavarm "):
@@ -172,8 +175,16 @@ def test_readme_uavarm_lines_run(readme_cwd, dist, line):
     import shlex
 
     args = shlex.split(line)[1:]
+    if args[0] == "sweep":
+        # A study of dozens of runs: its command line is parsed here, and tests/test_sweep.py
+        # runs the sweep command line on a small study.
+        from uavarm.cosim.cli import build_parser
+
+        parsed = build_parser().parse_args(args)
+        assert parsed.command == "sweep" and parsed.vary
+        return
     if args[0] == "run":
         args += RUN_SHORT + ["--out", str(readme_cwd / "results")]
-    proc = subprocess.run([sys.executable, "-m", "cosim", "--dist", str(dist), *args], capture_output=True,
+    proc = subprocess.run([sys.executable, "-m", "uavarm.cosim", "--dist", str(dist), *args], capture_output=True,
                           text=True, cwd=readme_cwd, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr

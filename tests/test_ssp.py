@@ -7,6 +7,7 @@ labels ``t`` holds the values after the step from ``t``. Our master replicates i
 from __future__ import annotations
 
 import dataclasses
+import xml.etree.ElementTree as ET
 import zipfile
 
 import numpy as np
@@ -54,6 +55,15 @@ def test_archive_layout_and_schema(ssp, dist):
     assert names == {SSD_ENTRY, SSV_RESOURCE, *(f"resources/{f}" for f in FMU_FILES.values())}
     assert validate_ssp(ssp) == []
     read_ssd(str(ssp), validate=True)  # FMPy's own reader validates against the schema too
+
+
+def test_ssd_and_ssv_carry_the_installed_kit_version(ssp):
+    from importlib.metadata import version
+
+    tool = f"UAVARM {version('uavarm')} (uavarm.cosim.ssp)"
+    with zipfile.ZipFile(ssp) as zf:
+        ssd, ssv = ET.fromstring(zf.read(SSD_ENTRY)), ET.fromstring(zf.read(SSV_RESOURCE))
+    assert ssd.get("generationTool") == tool and ssv.get("generationTool") == tool
 
 
 def test_schema_check_can_fail(ssp, tmp_path):

@@ -361,7 +361,7 @@ def test_the_command_line_runs_a_spec_with_a_failing_sample_and_draws_the_pass_m
     spec.write_text(f'scenario = "wrist"\nt_end = {T_END}\nworkers = 2\nout = "{out}"\n'
                     f'pass = "pos_rmse<0.005"\n\n[vary]\n"plant.payload.m" = "grid:0:0.1:2"\n'
                     f'"plant.body.m" = "grid:-1.5:1.5:2"\n')
-    proc = subprocess.run([sys.executable, "-m", "cosim", "--dist", str(dist), "sweep", "--spec", str(spec),
+    proc = subprocess.run([sys.executable, "-m", "uavarm.cosim", "--dist", str(dist), "sweep", "--spec", str(spec),
                            "--no-progress"], capture_output=True, text=True, cwd=ROOT, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     rows = read_rows(out / "samples.csv", ["plant.payload.m", "plant.body.m"])

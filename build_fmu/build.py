@@ -243,7 +243,7 @@ def requirements_for(paths: Iterable[PathLike]) -> list[str]:
     unknown = sorted(set(third_party) - set(REQUIREMENT_PINS))
     if unknown:
         where = ", ".join(f"{n} (in {third_party[n].name})" for n in unknown)
-        raise BuildError(f"the bundled code imports {where}: add a pin to build_fmu.build.REQUIREMENT_PINS")
+        raise BuildError(f"the bundled code imports {where}: add a pin to uavarm.build.build.REQUIREMENT_PINS")
     return [REQUIREMENT_PINS[n] for n in sorted(third_party)]
 
 

@@ -123,7 +123,7 @@ def build_slave_fmu(script: PathLike, project_files: Iterable[PathLike], dest_di
     saved_modules = set(sys.modules)
     roots = [script.parent, *project_paths]
     # pythonfmu imports the script from its own folder (which it puts on sys.path): the
-    # caller stages the project files beside the script (build_fmu.build._stage_sources), so
+    # caller stages the project files beside the script (uavarm.build.build._stage_sources), so
     # the script's imports resolve at build time as they will inside resources/.
     try:
         fmu_path = FmuBuilder.build_FMU(script, dest=dest, project_files=project_paths, **merged)

@@ -152,7 +152,7 @@ def write_ssp(dist_dir="dist", out_path=None, scenario: str = DEFAULT_SCENARIO, 
 
     Raises
     ------
-    cosim.scenarios.ScenarioError
+    uavarm.cosim.scenarios.ScenarioError
         Missing FMUs, unknown scenario or mode, an override that names no parameter or is
         malformed, a reference the Reference FMU refuses (a bad waypoint file).
     SSPError
@@ -453,7 +453,7 @@ def read_parameters(ssp_path) -> dict:
         try:
             root = ET.fromstring(zf.read(SSV_RESOURCE))
         except KeyError:
-            raise SSPError(f"{ssp_path}: no {SSV_RESOURCE}; was it written by cosim.ssp?") from None
+            raise SSPError(f"{ssp_path}: no {SSV_RESOURCE}; was it written by uavarm.cosim.ssp?") from None
     out = {}
     for p in root.iter(_q("ssv", "Parameter")):
         (el,) = list(p)

@@ -4,7 +4,7 @@ class that turns pythonfmu's FMI calls into safe calls of the core.
 Loading. The pythonfmu wrapper imports by module name and ``sys.modules`` is one per process:
 a second FMU that bundles ``uavarm_core`` (or this file) would silently get the first FMU's
 copy, or the host's. :func:`load_bundled` therefore loads the files beside the slave script
-under a name unique to the build, ``uavarm_core__<build_id>`` (``build_fmu`` stamps the id into
+under a name unique to the build, ``uavarm_core__<build_id>`` (``uavarm.build`` stamps the id into
 ``resources/uavarm_build.json`` and ``uavarm_core/_build_id.py``), and checks the stamp. A slave
 imports this module by its plain name only to call :func:`load_bundled` on it, and then works
 with its own copy (``load_bundled(__file__, "uavarm_boot")``), so ``BOOT_API`` is the only

@@ -55,7 +55,7 @@ class UAVARMReference(boot.CoreSlave):
         # The modelDescription's start value is this FMU's default. SSP tools set no String
         # from a parameter set (OMSimulator 2.1.3 reads none from an SSV, FMPy's master sets
         # none), so an SSP whose scenario needs a waypoint file writes it as the start value
-        # of the FMU it embeds (cosim.ssp), and it must hold without any host setting it.
+        # of the FMU it embeds (uavarm.cosim.ssp), and it must hold without any host setting it.
         start = _string_start(self.resources, "waypoints.file")
         if start:
             self.params.waypoints.file = start

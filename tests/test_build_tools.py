@@ -1,4 +1,4 @@
-"""Tests of build_fmu.modeldesc and build_fmu.packaging on the toy slave (tests/data/toy_slave.py).
+"""Tests of uavarm.build.modeldesc and uavarm.build.packaging on the toy slave (tests/data/toy_slave.py).
 
 The toy is built once per module with pythonfmu, its modelDescription finalized and the
 archive patched; the result is then checked the way an importer sees it: FMPy's validator,

@@ -1,4 +1,4 @@
-"""Tier 3: the three FMUs built by build_fmu, driven through FMPy as any importer would.
+"""Tier 3: the three FMUs built by uavarm.build, driven through FMPy as any importer would.
 
 The FMUs are built once per session into a temporary folder. Each loads its own bundled core
 under ``uavarm_core__<build id>``, so the plain ``uavarm_core`` that the tier-1 tests import in

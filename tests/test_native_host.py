@@ -1,6 +1,6 @@
 """The built FMUs in a host that is not Python: a small C program (tests/data/c_host/host.c).
 
-pythonfmu's own binary is not linked to libpython, so such a host fails to load it; build_fmu
+pythonfmu's own binary is not linked to libpython, so such a host fails to load it; uavarm.build
 puts a loader in its place (build_fmu/native.py). The C host runs as a subprocess with an
 environment made from scratch: no LD_PRELOAD, no PYTHONPATH, no VIRTUAL_ENV; only
 ``UAVARM_PYTHON_VENV`` names the Python environment that has numpy & co. (this test
@@ -123,7 +123,7 @@ def fmpy_values(fmu: Path, name: str, n_steps: int = N_STEPS) -> dict[str, list[
 def build_with_loader(out: Path) -> dict[str, Path]:
     """``{name: path}`` of the three FMUs built with the loader, whatever UAVARM_NATIVE_LOADER says."""
     if shutil.which(os.environ.get("CC", "gcc")) is None:
-        pytest.skip("gcc is not installed: build_fmu cannot compile the FMUs' loader")
+        pytest.skip("gcc is not installed: uavarm.build cannot compile the FMUs' loader")
     saved = os.environ.pop(SKIP_VARIABLE, None)
     try:
         return {f.name: f.path for f in build_all(out)}

@@ -1,4 +1,4 @@
-"""cosim.plots: the figures and the GIF of a run, on a synthetic result built independently
+"""uavarm.cosim.plots: the figures and the GIF of a run, on a synthetic result built independently
 (SciPy rotations, the closed form of docs/model.md, "The arm") and checked against the core."""
 from __future__ import annotations
 

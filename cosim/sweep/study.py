@@ -20,7 +20,7 @@ FMU_INSTANCES = ("plant", "controller", "reference")
 ENGINES = ("fmu", "core")
 SAMPLINGS = ("random", "lhs")
 
-# name: (unit, description). The metrics are those of ``uavarm run`` (cosim.metrics), over the
+# name: (unit, description). The metrics are those of ``uavarm run`` (uavarm.cosim.metrics), over the
 # scenario's measurement window, and the controller's Lyapunov function at the end of the run.
 METRICS: dict[str, tuple[str, str]] = {
     "pos_rmse": ("m", "EE position error, RMSE over the window"),

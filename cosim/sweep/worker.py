@@ -108,7 +108,7 @@ def evaluate_sample(study: Study, sample: Sample, dist: Optional[Path] = None, s
     sample : Sample
     dist : Path
         Folder of the three FMUs (engine ``fmu``).
-    session : cosim.master.MasterSession or None
+    session : uavarm.cosim.master.MasterSession or None
         The instances to reuse; ``None`` runs on a session of its own.
     worker : str
         Written to the ``worker`` column.

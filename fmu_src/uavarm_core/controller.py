@@ -186,7 +186,7 @@ def gain_vector(p: ControllerParams, mode: str, dt: float) -> list:
 
 
 def shipped_kernels() -> dict:
-    """The kernel libraries a controller FMU ships (``build_fmu``): ``{"controller": sources}``,
+    """The kernel libraries a controller FMU ships (``uavarm.build``): ``{"controller": sources}``,
     the control step of both laws traced for the default parameters' structure."""
     p = ControllerParams()
     K = law.ChainConstants(arm_chain(p))

@@ -2,7 +2,7 @@
 
 One table per FMU (:func:`plant_spec`, :func:`controller_spec`, :func:`reference_spec`) gives
 every variable in registration order with its causality, type, unit, description, start value
-and declared dependencies. The slave scripts register their variables from it and ``build_fmu``
+and declared dependencies. The slave scripts register their variables from it and ``uavarm.build``
 writes the modelDescription from it, so the two cannot disagree. Pure Python: nothing here
 knows FMI's runtime or pythonfmu.
 """

@@ -13,7 +13,7 @@ sub-step (four evaluations of the Articulated-Body Algorithm with drag, wind, fr
 force, and the quaternion renormalised) and one call for all outputs. The kernels take the
 model's numbers (chain, ``g``, drag, friction) as run-time constants, so one trace serves every
 parameter value of a chain structure; they are bit for bit the scalar code run on floats. An FMU
-ships them compiled (``build_fmu``); a parameter set whose structure differs from the shipped
+ships them compiled (``uavarm.build``); a parameter set whose structure differs from the shipped
 one (a zero of the default chain made nonzero, see :meth:`ChainConstants.structure
 <uavarm_core.fastdyn.ChainConstants.structure>`) is traced again at initialization.
 """
@@ -337,7 +337,7 @@ def plant_library(K: ChainConstants, g: float, cp, rc, backend: str | None = Non
 
 
 def shipped_kernels() -> dict:
-    """The kernel libraries a plant FMU ships (``build_fmu``): ``{"plant": sources}`` for the
+    """The kernel libraries a plant FMU ships (``uavarm.build``): ``{"plant": sources}`` for the
     default parameters' chain structure."""
     p = PlantParams()
     r = p.rotor

@@ -25,6 +25,27 @@ def test_list_names_every_scenario():
     assert names == ["hover", "step", "circle", "helix", "wrist", "tower", "waypoints"]
 
 
+def test_version_is_the_installed_distributions(tmp_path):
+    from importlib.metadata import version
+
+    from uavarm import __version__
+
+    code, out = uavarm("--version", cwd=tmp_path)
+    assert code == 0 and out.strip() == f"uavarm {version('uavarm')}" == f"uavarm {__version__}"
+
+
+def test_defaults_are_folders_of_the_current_folder(tmp_path):
+    # Not of the installed package: a wheel in site-packages must not write there.
+    from uavarm.build import DEFAULT_OUT
+    from uavarm.cosim.cli import DEFAULT_DIST, DEFAULT_OUT as RESULTS, build_parser
+
+    assert (DEFAULT_DIST, RESULTS, DEFAULT_OUT) == (Path("dist"), Path("results"), Path("dist"))
+    args = build_parser().parse_args(["run", "hover"])
+    assert (args.dist, args.out) == ("dist", "results")
+    code, out = uavarm("run", "hover", "--t-end", "0.01", cwd=tmp_path)  # no FMUs in ./dist here
+    assert code == 2 and "dist/UAVARMPlant.fmu" in out and "uavarm build" in out
+
+
 @pytest.fixture(scope="module")
 def cli_dist(dist, tmp_path_factory):
     """The session's FMUs plus the SSP, in a folder of their own."""

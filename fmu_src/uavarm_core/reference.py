@@ -851,7 +851,7 @@ class ReferenceGenerator:
 
     def _disturbances(self, t: float) -> list[float]:
         """``[wind (3), force (3)]`` at ``t``."""
-        if self._gust is None and self._force is None:  # most scenarios: nothing to evaluate
+        if self._gust is None and self._force is None and self._steady_wind is None:  # calm: nothing to evaluate
             return [0.0] * 6
         out = [0.0] * 6
         if self._gust is not None:

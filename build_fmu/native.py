@@ -28,6 +28,7 @@ Building: ``UAVARM_NATIVE_LOADER=0`` skips the step (the FMU then loads in Pytho
 """
 from __future__ import annotations
 
+import json
 import os
 import platform
 import shlex
@@ -61,6 +62,7 @@ PathLike = Union[str, os.PathLike]
 
 LOADER_SOURCE = Path(__file__).resolve().parent / "native" / "uavarm_loader.c"
 BINARY_DIR = "binaries/linux64"
+STAMP_ARC = "resources/uavarm_build.json"  # build_fmu's stamp; its build_id goes into the loader
 # Environment switch of the build step: one of these values skips it.
 SKIP_VARIABLE = "UAVARM_NATIVE_LOADER"
 _SKIP_VALUES = {"0", "off", "no", "false", "skip"}
@@ -176,8 +178,12 @@ def _compiler() -> list[str]:
     return command
 
 
-def compile_loader(model_identifier: str, output: PathLike, runtime: Optional[PythonRuntime] = None) -> str:
+def compile_loader(model_identifier: str, output: PathLike, runtime: Optional[PythonRuntime] = None,
+                   guid: str = "", build_id: str = "") -> str:
     """Compile the loader for ``model_identifier`` into ``output``; return the compiler command.
+
+    ``guid`` (the modelDescription's) is checked at ``fmi2Instantiate``; ``build_id`` (of
+    ``resources/uavarm_build.json``) is checked in serialized FMU states. Empty: not checked.
 
     Raises
     ------
@@ -192,6 +198,8 @@ def compile_loader(model_identifier: str, output: PathLike, runtime: Optional[Py
         "UAVARM_LIBPYTHON_SONAME": runtime.soname,
         "UAVARM_BUILD_LIBPYTHON": runtime.libpython or "",
         "UAVARM_BUILD_EXECUTABLE": runtime.executable,
+        "UAVARM_GUID": guid,
+        "UAVARM_BUILD_ID": build_id,
     }
     args = [*command, "-shared", "-fPIC", "-O2", "-std=gnu11", "-Wall", "-Wextra", "-fvisibility=hidden",
             f"-I{runtime.include_dir}", *(f"-D{k}={_c_string(v)}" for k, v in defines.items()),
@@ -208,7 +216,8 @@ def compile_loader(model_identifier: str, output: PathLike, runtime: Optional[Py
     return " ".join(command)
 
 
-def _model_identifier(zf: zipfile.ZipFile, where: PathLike) -> str:
+def _model_identity(zf: zipfile.ZipFile, where: PathLike) -> tuple[str, str, str]:
+    """``(modelIdentifier, guid, build_id)`` of the FMU; build_id is "" without a stamp."""
     try:
         root = ET.fromstring(zf.read("modelDescription.xml"))
     except (KeyError, ET.ParseError) as exc:
@@ -216,7 +225,13 @@ def _model_identifier(zf: zipfile.ZipFile, where: PathLike) -> str:
     cs = root.find("CoSimulation")
     if cs is None or not cs.get("modelIdentifier"):
         raise NativeBuildError(f"{where}: modelDescription.xml has no CoSimulation/@modelIdentifier")
-    return cs.get("modelIdentifier")
+    build_id = ""
+    if STAMP_ARC in zf.namelist():
+        try:
+            build_id = str(json.loads(zf.read(STAMP_ARC).decode("utf-8")).get("build_id", ""))
+        except (ValueError, AttributeError) as exc:
+            raise NativeBuildError(f"{where}: cannot read {STAMP_ARC} ({exc})") from exc
+    return cs.get("modelIdentifier"), root.get("guid", ""), build_id
 
 
 def add_native_loader(fmu_path: PathLike) -> NativeLoader:
@@ -248,7 +263,7 @@ def add_native_loader(fmu_path: PathLike) -> NativeLoader:
                       f"will need {runtime.soname} from elsewhere (Debian: libpython{runtime.version}), "
                       f"found on the library search path or named by UAVARM_LIBPYTHON", stacklevel=2)
     with zipfile.ZipFile(fmu_path) as src:
-        model_identifier = _model_identifier(src, fmu_path)
+        model_identifier, guid, build_id = _model_identity(src, fmu_path)
         loader_arc = f"{BINARY_DIR}/{model_identifier}.so"
         real_arc = f"{BINARY_DIR}/{real_binary_name(model_identifier)}"
         names = set(src.namelist())
@@ -257,7 +272,7 @@ def add_native_loader(fmu_path: PathLike) -> NativeLoader:
         already = real_arc in names  # built before: keep pythonfmu's binary, replace the loader
         with tempfile.TemporaryDirectory(prefix="uavarm_native_") as tmp:
             loader_file = Path(tmp) / f"{model_identifier}.so"
-            compiler = compile_loader(model_identifier, loader_file, runtime)
+            compiler = compile_loader(model_identifier, loader_file, runtime, guid=guid, build_id=build_id)
             loader_bytes = loader_file.read_bytes()
         fd, tmp_name = tempfile.mkstemp(prefix=fmu_path.stem + ".", suffix=".fmu.tmp", dir=fmu_path.parent)
         os.close(fd)

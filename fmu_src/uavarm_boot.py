@@ -12,25 +12,29 @@ promise between two builds.
 
 Safety. An exception that escapes any method of a pythonfmu 0.7.0 slave becomes fmi2Fatal and
 corrupts reference counts in the wrapper; the host crashes later. :class:`CoreSlave` catches
-everything: errors are logged (forwarded only when the instance was created with
-``loggingOn``), a refused step returns ``False`` (fmi2Discard), and a problem found while
-initializing, where pythonfmu lets the slave return no status, marks the instance failed so
-that every following ``do_step`` is refused with the same message.
+everything, and logs every refusal with fmi2Error and every held output with fmi2Warning.
 
-Limits of pythonfmu 0.7.0 that the slaves live with (what a host sees):
+Statuses. pythonfmu lets Python return only fmi2OK, fmi2Discard (``do_step`` returns False)
+and fmi2Fatal (an exception). The status a host gets is therefore carried by the log: the kit's
+loader in ``binaries/linux64`` (``build_fmu/native/uavarm_loader.c``) returns, for every FMI
+call, the worst of pythonfmu's status and the statuses logged during that call. So a refused
+call returns fmi2Error with its message, a held output fmi2Warning, and a message written
+here with fmi2Error is the whole side channel: no other state is shared with the loader. The
+loader also checks what Python cannot see (a GUID, the resources folder, FMU state handles and
+serialized bytes); the README's error contract lists every case. Without the loader
+(``UAVARM_NATIVE_LOADER=0``, Windows) a host sees pythonfmu's statuses: a refused step is then
+fmi2Discard, other refusals fmi2OK, with the same messages.
 
-- ``fmi2ExitInitializationMode`` always returns fmi2OK; a bad parameter shows as a logged
-  error and an fmi2Discard from the first ``fmi2DoStep``.
-- Getters and setters cannot return a status: a wrong call is logged and a getter that cannot
-  answer returns NaN (0 / "" for Integer / String).
-- Messages reach the host only if it instantiated with ``loggingOn``, and only when the wrapper
-  returns from a later call: the message written at instantiation arrives with the next call.
+- Messages with fmi2Warning or worse reach the host's logger whether or not it instantiated
+  with ``loggingOn``; fmi2OK messages only with it.
 - The wrapper passes each message as the *format* string of ``fmi2CallbackLogger``; ``log``
   below doubles every '%' so that a printf-style host prints it as written.
-- After any fmi2Discard the wrapper answers ``fmi2GetBooleanStatus(fmi2Terminated)`` with true
-  (and ``fmi2LastSuccessfulTime`` with the refused step's start), so FMPy's ``simulate_fmu``
-  ends the run there without an exception. The instance stays usable: a master that drives it
-  itself may fix the input and step again.
+- A refused call changes nothing: inputs, parameters, the state and the outputs are as before
+  (``_set_fmu_state`` puts the previous state back if a restore fails half-way).
+- A failed initialization marks the instance failed: every later step is refused with the same
+  message, until ``fmi2Reset`` or a restored FMU state.
+- numpy's floating-point warnings are switched off around the core's calls (``np.errstate``):
+  results are checked for finiteness instead, and a host's stderr stays clean.
 """
 import copy
 import importlib
@@ -39,7 +43,10 @@ import importlib.util
 import json
 import math
 import sys
+import zlib
 from pathlib import Path
+
+import numpy as np
 
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.default_experiment import DefaultExperiment
@@ -53,7 +60,15 @@ KIT_VERSION = "0.1.0"
 KIT_AUTHOR = "UAVARM developers"
 
 # Layout of the dictionaries returned by _get_fmu_state; a state of another layout is refused.
-STATE_FORMAT = 1
+STATE_FORMAT = 2
+# Serialized FMU states: this header line, then the JSON of the state dictionary. The loader
+# (build_fmu/native/uavarm_loader.c, check_serialized) reads the same header, so both sides
+# refuse truncated, padded or corrupted bytes and the bytes of another FMU or build.
+STATE_MAGIC = "UAVARM-FMUSTATE"
+STATE_HEADER_VERSION = 1
+# A currentCommunicationPoint may differ from the end of the last step by this much, relative
+# to max(1 s, |t|): the rounding of a master that counts t0 + k*h instead of t + h.
+TIME_TOLERANCE = 1e-9
 
 
 class CoreMismatchError(ImportError):
@@ -193,6 +208,16 @@ class CoreSlave(Fmi2Slave):
         pythonfmu's ``instance_name``, ``resources``, ``visible``.
     """
 
+    # The build of the slave's FMU (resources/uavarm_build.json), in its FMU states.
+    build_id = "source"
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        module = sys.modules.get(cls.__module__)
+        where = getattr(module, "__file__", None)
+        stamp = _stamp(Path(where).resolve().parent) if where else None
+        cls.build_id = stamp["build_id"] if stamp else "source"
+
     def __init__(self, *, spec, params_factory, core, **kwargs):
         super().__init__(**kwargs)
         self.modelName = spec.model_name
@@ -209,7 +234,11 @@ class CoreSlave(Fmi2Slave):
         self._inputs = {v.name: float(v.start) for v in spec.variables if v.causality == "input"}
         self._failure = None      # message once the instance cannot step any more
         self._initialized = False  # True after exit_initialization_mode
+        self._phase = "instantiated"  # then "initialization", "step", "terminated"
         self._t0 = 0.0
+        self._t_next = None       # where the next step must start (the end of the last one)
+        # {input name: (largest |value|, unit, what)}: the physical envelope of the inputs.
+        self._envelope = {}
         self._output_names = spec.names("output")
         for v in spec.variables:
             self._register(v)
@@ -294,6 +323,23 @@ class CoreSlave(Fmi2Slave):
         """The first input whose value is NaN or infinite, or None."""
         return self._fmi.first_non_finite(self._input_names, self._inputs)
 
+    def input_problem(self, t):
+        """Why the current inputs cannot be used at time ``t`` (the first bad one, by name), or
+        None: ``"input <name> = <value> at t = <t> s: <reason>"``.
+
+        An input must be finite and within the slave's envelope ``self._envelope``.
+        """
+        bad = self.non_finite_input()
+        if bad is not None:
+            return f"input {bad} = {self._inputs[bad]!r} at t = {fmt_time(t)} s: inputs must be finite"
+        inputs = self._inputs
+        for name, (bound, unit, what) in self._envelope.items():
+            value = inputs[name]
+            if abs(value) > bound:
+                return (f"input {name} = {value!r} at t = {fmt_time(t)} s: outside the envelope "
+                        f"|{name}| <= {bound:g} {unit} ({what})")
+        return None
+
     # -- hooks -------------------------------------------------------------------------------
 
     def _initialize(self):
@@ -327,16 +373,37 @@ class CoreSlave(Fmi2Slave):
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
         try:
-            self._t0 = float(start_time)
+            if self._phase != "instantiated":
+                self._error(f"setupExperiment in the {self._phase} phase: it must come before "
+                            "enterInitializationMode (the start time is ignored)")
+                return
+            t0 = float(start_time)
+            if not math.isfinite(t0):
+                self._error(f"setupExperiment: start time {t0!r} s must be finite (ignored)")
+                return
+            self._t0 = t0
         except Exception as exc:  # never let an exception reach the wrapper
             self._internal("setup_experiment", exc)
 
+    def enter_initialization_mode(self):
+        if self._phase != "instantiated":
+            self._error(f"enterInitializationMode in the {self._phase} phase: it is allowed once, after "
+                        "instantiation (or fmi2Reset)")
+            return
+        self._phase = "initialization"
+
     def exit_initialization_mode(self):
-        # pythonfmu cannot return a status here: a problem is logged and marks the instance
-        # failed, and the first do_step returns False (fmi2Discard) with the same message.
+        # A problem is logged with fmi2Error (the loader returns it as the status) and marks the
+        # instance failed: every later do_step is refused with the same message.
+        if self._phase != "initialization":
+            self._error(f"exitInitializationMode in the {self._phase} phase: call enterInitializationMode first")
+            return
         try:
+            self._phase = "step"
             self._initialized = True
-            self._initialize()
+            self._t_next = self._t0
+            with np.errstate(all="ignore"):
+                self._initialize()
         except ValueError as exc:  # ParameterError, WaypointError, ControllerError
             self._fail(f"{self.modelName}: {exc}; the instance cannot step (fix the parameter and instantiate again)")
         except Exception as exc:
@@ -345,27 +412,42 @@ class CoreSlave(Fmi2Slave):
 
     def do_step(self, current_time, step_size):
         try:
+            when = f"step from t = {fmt_time(current_time)} s by h = {step_size!r} s refused"
             if self._failure is not None:
-                self._error(f"step at t = {fmt_time(current_time)} s refused: {self._failure}")
+                self._error(f"{when}: {self._failure}")
                 return False
-            if not self._initialized:
-                self._error(f"step at t = {fmt_time(current_time)} s refused: call exitInitializationMode first")
+            if self._phase != "step":
+                hint = ("the instance is terminated (fmi2Reset to start again)" if self._phase == "terminated"
+                        else "call enterInitializationMode and exitInitializationMode first")
+                self._error(f"{when}: {hint}")
                 return False
             if not (math.isfinite(step_size) and step_size > 0.0):
-                self._error(f"step size {step_size!r} at t = {fmt_time(current_time)} s must be positive and finite")
+                self._error(f"{when}: the step size must be positive and finite")
                 return False
-            bad = self.non_finite_input()
-            if bad is not None:
-                self._error(f"input {bad} = {self._inputs[bad]!r} at t = {fmt_time(current_time)} s: "
-                            "inputs must be finite; step refused, state unchanged")
+            expected = self._t_next
+            if not (math.isfinite(current_time)
+                    and abs(current_time - expected) <= TIME_TOLERANCE * max(1.0, abs(expected))):
+                self._error(f"{when}: currentCommunicationPoint must be the end of the last step, t = "
+                            f"{fmt_time(expected)} s (restore an FMU state to step from another time)")
                 return False
-            return bool(self._step(float(current_time), float(step_size)))
+            problem = self.input_problem(current_time)
+            if problem is not None:
+                self._error(f"{problem}; step refused, state unchanged")
+                return False
+            with np.errstate(all="ignore"):
+                done = bool(self._step(float(current_time), float(step_size)))
+            if done:
+                self._t_next = float(current_time) + float(step_size)
+            return done
         except Exception as exc:
             self._internal(f"do_step(t = {fmt_time(current_time)} s, h = {step_size!r} s)", exc)
             return False
 
     def terminate(self):
-        pass
+        if self._phase not in ("step", "initialization"):
+            self._error(f"terminate in the {self._phase} phase: nothing to terminate")
+            return
+        self._phase = "terminated"
 
     # Getters and setters. The per-variable paths below serve every call that the batched
     # get_real / set_real cannot take whole, so that one bad value reference does not hide
@@ -462,53 +544,130 @@ class CoreSlave(Fmi2Slave):
 
     # -- FMU state ---------------------------------------------------------------------------
     # The wrapper keeps the returned dictionary as the fmi2FMUstate handle: it must be a copy.
+    # A state is a value: it holds the parameters, the inputs and the phase as well, so a state
+    # of another instance of the same FMU build is accepted and makes this instance its clone.
 
     def _get_fmu_state(self):
         try:
             return plain({
                 "format": STATE_FORMAT,
                 "model": self.modelName,
+                "build": self.build_id,
                 "params": self.param_values(),
                 "inputs": dict(self._inputs),
                 "failure": self._failure,
                 "initialized": self._initialized,
+                "phase": self._phase,
                 "t0": self._t0,
+                "t_next": self._t_next,
                 "core": self._capture(),
             })
         except Exception as exc:
             self._internal("getFMUstate", exc)
             return {"format": None, "error": f"getFMUstate failed: {exc}"}
 
+    def _state_problem(self, state):
+        """Why ``state`` is not a state of this FMU build, or None."""
+        if not isinstance(state, dict):
+            return f"a {type(state).__name__}, not an FMU state"
+        if state.get("error"):
+            return state["error"]
+        if state.get("model") != self.modelName:
+            return f"a state of {state.get('model')!r}, not of {self.modelName}"
+        if state.get("build") != self.build_id:
+            return (f"a state of {self.modelName} build {state.get('build')!r}; this FMU is build "
+                    f"{self.build_id} (states move only between instances of one build)")
+        if state.get("format") != STATE_FORMAT:
+            return f"state format {state.get('format')!r}; this FMU reads format {STATE_FORMAT}"
+        return None
+
     def _set_fmu_state(self, state):
         try:
-            if not isinstance(state, dict) or state.get("format") != STATE_FORMAT or state.get("model") != self.modelName:
-                why = state.get("error") if isinstance(state, dict) and state.get("error") else \
-                    f"format {state.get('format') if isinstance(state, dict) else type(state).__name__!r}"
-                self._fail(f"{self.modelName}: cannot restore an FMU state ({why}); expected a state of "
-                           f"{self.modelName} format {STATE_FORMAT}")
+            problem = self._state_problem(state)
+            if problem is not None:
+                self._error(f"{self.modelName}: setFMUstate refused: {problem}; the instance is unchanged")
                 return
-            self.params = self._fmi.params_from_values(self._params_factory, state["params"])
-            self._inputs = {name: float(state["inputs"][name]) for name in self._input_names}
-            self._failure = state["failure"]
-            self._initialized = bool(state["initialized"])
-            self._t0 = float(state["t0"])
-            self._invalidate()
-            self._restore(copy.deepcopy(state["core"]))
+            backup = self._get_fmu_state()
+            try:
+                self._apply_state(state)
+            except Exception as exc:
+                self._apply_state(backup)
+                self._error(f"{self.modelName}: setFMUstate refused: the state does not fit this FMU "
+                            f"({type(exc).__name__}: {exc}); the instance is unchanged")
         except Exception as exc:
             self._internal("setFMUstate", exc)
             self._failure = f"{self.modelName}: the last setFMUstate failed ({type(exc).__name__}: {exc})"
 
-    # The wrapper calls these two on the class, not on an instance: they must be static.
-    @staticmethod
-    def _fmu_state_to_bytes(state):
-        try:
-            return json.dumps(state, sort_keys=True).encode("utf-8")
-        except Exception as exc:
-            return json.dumps({"format": None, "error": f"serializeFMUstate failed: {exc}"}).encode("utf-8")
+    def _apply_state(self, state):
+        params = self._fmi.params_from_values(self._params_factory, state["params"])
+        inputs = {name: float(state["inputs"][name]) for name in self._input_names}
+        phase = state["phase"]
+        if phase not in ("instantiated", "initialization", "step", "terminated"):
+            raise ValueError(f"phase {phase!r}")
+        self.params = params
+        self._inputs = inputs
+        self._failure = state["failure"]
+        self._initialized = bool(state["initialized"])
+        self._phase = phase
+        self._t0 = float(state["t0"])
+        self._t_next = None if state["t_next"] is None else float(state["t_next"])
+        self._invalidate()
+        with np.errstate(all="ignore"):
+            self._restore(copy.deepcopy(state["core"]))
 
-    @staticmethod
-    def _fmu_state_from_bytes(data):
+    # The wrapper calls these two on the class, not on an instance: they are class methods.
+    @classmethod
+    def _fmu_state_to_bytes(cls, state):
+        model = state.get("model") if isinstance(state, dict) else None
+        build = state.get("build") if isinstance(state, dict) else None
         try:
-            return json.loads(bytes(data).decode("utf-8"))
+            payload = json.dumps(state, sort_keys=True, allow_nan=True).encode("utf-8")
+        except Exception as exc:
+            payload = json.dumps({"format": None, "error": f"serializeFMUstate failed: {exc}"}).encode("utf-8")
+        header = (f"{STATE_MAGIC} {STATE_HEADER_VERSION} {model or cls.__name__} {build or cls.build_id} "
+                  f"{zlib.crc32(payload):08x} {len(payload)}\n")
+        return header.encode("ascii") + payload
+
+    @classmethod
+    def _fmu_state_from_bytes(cls, data):
+        """The state dictionary of serialized bytes; a refusal is a dictionary with ``error``.
+
+        The loader has checked the header already; this repeats the check for hosts without
+        it (the wrapper offers no way to log from here: ``_set_fmu_state`` logs the refusal).
+        """
+        try:
+            data = bytes(data)
+            problem = _serialized_problem(data, cls.__name__, cls.build_id)
+            if problem is not None:
+                return {"format": None, "error": f"deSerializeFMUstate: {problem}"}
+            state = json.loads(data[data.index(b"\n") + 1:].decode("utf-8"))
+            return state if isinstance(state, dict) else {"format": None, "error": "deSerializeFMUstate: not a state"}
         except Exception as exc:
             return {"format": None, "error": f"deSerializeFMUstate: not a serialized UAVARM state ({exc})"}
+
+
+def _serialized_problem(data, model, build):
+    """Why ``data`` is not a serialized state of ``model`` build ``build`` (the loader's
+    ``check_serialized`` in Python), or None."""
+    magic = STATE_MAGIC.encode("ascii") + b" "
+    if not data.startswith(magic):
+        return f"{len(data)} bytes that are not a serialized UAVARM FMU state (no {STATE_MAGIC} header)"
+    end = data.find(b"\n", 0, 512)
+    if end < 0:
+        return f"truncated: {len(data)} bytes end inside the state's header"
+    fields = data[:end].decode("ascii", "replace").split()
+    if len(fields) != 6:
+        return f"corrupted header {data[:end]!r}"
+    _, version, got_model, got_build, crc, length = fields
+    if version != str(STATE_HEADER_VERSION):
+        return f"state format version {version}; this FMU reads version {STATE_HEADER_VERSION}"
+    if got_model != model:
+        return f"a state of {got_model}, not of {model}"
+    if got_build != build:
+        return f"a state of {model} build {got_build}; this FMU is build {build}"
+    payload = data[end + 1:]
+    if not length.isdigit() or int(length) != len(payload):
+        return f"truncated or padded: the header announces {length} bytes of state, {len(payload)} follow"
+    if f"{zlib.crc32(payload):08x}" != crc:
+        return f"corrupted: the state's CRC-32 is {zlib.crc32(payload):08x}, its header says {crc}"
+    return None

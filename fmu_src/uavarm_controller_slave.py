@@ -6,20 +6,59 @@ on the inputs and the controller state), also before the first step. ``do_step(t
 the controller's internal states (filters, integrators) over the step with the inputs held at
 ``t``.
 
-Inputs the controller cannot act on (non-finite, or an EE reference too close to the ZYX Euler
-singularity) never make a getter fail or return NaN: the outputs keep their last valid values
-(the hover command of the model copy before any) and a warning is logged; ``do_step`` then
-returns False (fmi2Discard) naming the input, with the state unchanged.
+Inputs the controller cannot act on (non-finite, outside the envelope below, or an EE reference
+too close to the ZYX Euler singularity) never make a getter fail or return NaN: the outputs keep
+their last valid values (the hover command of the model copy before any), and the getter
+returns fmi2Warning with a message naming the input; ``do_step`` then refuses the step with
+fmi2Error naming it, and the state is unchanged. No output is ever non-finite: a law whose
+result is not finite is treated the same way.
+
+The envelope of the inputs is the plant's validity envelope (``plant.MAX_*``, the measurement
+of a state the plant accepts) and, for the reference, the same bounds plus
+:data:`MAX_ANGLE`, :data:`MAX_ACCEL` and :data:`MAX_ANGULAR_ACCEL`.
 """
+import math
+
 import copy
 
+import numpy as np
 import uavarm_boot
 
 if getattr(uavarm_boot, "BOOT_API", 0) < 2:
     raise ImportError(f"uavarm_boot at {uavarm_boot.__file__} is too old (BOOT_API < 2)")
 boot = uavarm_boot.load_bundled(__file__, "uavarm_boot")  # this FMU's own copy
-core = boot.load_bundled(__file__, "uavarm_core", submodules=("fmi_support", "closed_loop", "controller"))
+core = boot.load_bundled(__file__, "uavarm_core", submodules=("fmi_support", "closed_loop", "controller", "plant"))
 fmi = core.fmi_support
+
+# Largest |angle| (rad) taken for a joint or an Euler angle: at 1e4 rad the angle's last bit is
+# ~2e-12 rad, beyond it sines and cosines lose the precision the law needs.
+MAX_ANGLE = 1.0e4
+# Largest |reference acceleration| component (m/s2), about 100 g: far beyond what the vehicle can follow.
+MAX_ACCEL = 1.0e3
+# Largest |reference angular acceleration| component (rad/s2).
+MAX_ANGULAR_ACCEL = 1.0e5
+
+
+def input_envelope():
+    """``{input name: (bound, unit, what)}`` of the controller's inputs (quat.* is checked by
+    the law itself: it must be a unit quaternion, or all zero)."""
+    plant = core.plant
+    env = {}
+    for k in "xyz":
+        env[f"p.{k}"] = (plant.MAX_DISTANCE, "m", "plant.MAX_DISTANCE")
+        env[f"v.{k}"] = (plant.MAX_SPEED, "m/s", "plant.MAX_SPEED")
+        env[f"omega.{k}"] = (plant.MAX_BODY_RATE, "rad/s", "plant.MAX_BODY_RATE")
+        env[f"ref.p.{k}"] = (plant.MAX_DISTANCE, "m", "plant.MAX_DISTANCE")
+        env[f"ref.v.{k}"] = (plant.MAX_SPEED, "m/s", "plant.MAX_SPEED")
+        env[f"ref.a.{k}"] = (MAX_ACCEL, "m/s2", "uavarm_controller_slave.MAX_ACCEL")
+    for k in ("phi", "theta", "psi"):
+        env[f"ref.euler.{k}"] = (MAX_ANGLE, "rad", "uavarm_controller_slave.MAX_ANGLE")
+        env[f"ref.euler_rate.{k}"] = (plant.MAX_BODY_RATE, "rad/s", "plant.MAX_BODY_RATE")
+        env[f"ref.euler_acc.{k}"] = (MAX_ANGULAR_ACCEL, "rad/s2", "uavarm_controller_slave.MAX_ANGULAR_ACCEL")
+    for j in ("1", "2"):
+        env[f"q{j}"] = (MAX_ANGLE, "rad", "uavarm_controller_slave.MAX_ANGLE")
+        env[f"dq{j}"] = (plant.MAX_JOINT_RATE, "rad/s", "plant.MAX_JOINT_RATE")
+    return env
 
 
 class UAVARMController(boot.CoreSlave):
@@ -34,6 +73,7 @@ class UAVARMController(boot.CoreSlave):
         self._y = None             # output values (spec order) for the current inputs and state
         self._last_valid = None    # the last outputs the law produced, {name: value}
         self._t = 0.0              # current communication point
+        self._envelope = {n: b for n, b in input_envelope().items() if n in self._inputs}
 
     def _build_controller(self):
         values = self.param_values()
@@ -46,8 +86,8 @@ class UAVARMController(boot.CoreSlave):
         if self._provisional is None:
             try:
                 self._provisional = self._build_controller()
-            except Exception:
-                self._provisional = (None, None)
+            except Exception as exc:  # the reason goes into the getters' warning
+                self._provisional = (None, f"{type(exc).__name__}: {exc}")
         return self._provisional[0]
 
     def _meas_ref(self):
@@ -75,18 +115,27 @@ class UAVARMController(boot.CoreSlave):
         ctrl = self._controller_now()
         held = self._last_valid or fmi.controller_fallback_outputs(ctrl)
         if ctrl is None:
+            why = self._failure or (self._provisional[1] if self._provisional else "no controller")
+            self._warning(f"{self.modelName}: no control law to evaluate ({why}); outputs held at "
+                          f"{'their last valid values' if self._last_valid else 'the fallback command'}")
             return held
         when = f"t = {boot.fmt_time(self._t)} s"
-        bad = self.non_finite_input()
-        if bad is not None:
-            self._warning(f"input {bad} = {self._inputs[bad]!r} at {when}: outputs held at their last valid values")
+        problem = self.input_problem(self._t)
+        if problem is not None:
+            self._warning(f"{problem}; outputs held at their last valid values")
             return held
         try:
-            out = ctrl.output(*self._meas_ref())
+            with np.errstate(all="ignore"):
+                out = fmi.controller_outputs(ctrl.output(*self._meas_ref()))
         except Exception as exc:  # ControllerError, or a law that is not available
             self._warning(f"controller at {when}: {type(exc).__name__}: {exc}; outputs held at their last valid values")
             return held
-        self._last_valid = fmi.controller_outputs(out)
+        bad = next((n for n, v in out.items() if not math.isfinite(v)), None)
+        if bad is not None:
+            self._warning(f"controller at {when}: the law gave {bad} = {out[bad]!r}; outputs held at their "
+                          "last valid values")
+            return held
+        self._last_valid = out
         return self._last_valid
 
     def _output_values(self):

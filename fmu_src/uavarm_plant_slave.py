@@ -4,9 +4,17 @@ A thin adapter of ``uavarm_core.plant.PlantModel``: inputs are held over a commu
 the core integrates on sub-steps of at most ``solver.h_max`` landing on the communication point,
 and the outputs are the core's outputs at that point. Outputs depend on the state only.
 
-Errors never leave the slave (see ``uavarm_boot``): a non-finite input or a state that leaves
-the model's validity makes ``do_step`` return False (fmi2Discard) with the state unchanged; an
-impossible parameter is logged at exitInitializationMode and every step is refused.
+Errors never leave the slave (see ``uavarm_boot``; the statuses are those the kit's loader
+returns). A non-finite input, an input outside the envelope below, a step of more than
+:data:`MAX_SUBSTEPS` sub-steps or a state that leaves the model's validity envelope
+(``plant.MAX_*``) refuse the step with fmi2Error and the state unchanged. Leaving the envelope
+is an error, not an fmi2Discard: the outputs do not depend on the communication step, so a
+master retrying with a shorter step would meet the same state at the same time. An impossible
+parameter makes exitInitializationMode return fmi2Error, and every step is refused.
+
+The input envelope: the commands ``u.*`` are saturated by the rotors and joint limits, so any
+value up to :data:`MAX_COMMAND` is a valid (saturated) command; wind beyond the body speed
+envelope and forces beyond :data:`MAX_FORCE` are outside the model.
 """
 import copy
 
@@ -20,6 +28,15 @@ fmi = core.fmi_support
 
 _NAN = float("nan")
 
+# Largest |command| taken (N for u.f, N.m for torques): beyond, saturation is the only effect
+# and sums in the rotor allocation could overflow.
+MAX_COMMAND = 1.0e6
+# Largest |external force| component at the tool (N): about 700 times the vehicle's weight.
+MAX_FORCE = 1.0e4
+# Largest number of internal sub-steps of one communication step (100 s at solver.h_max =
+# 1 ms): a longer step would keep the host waiting for minutes.
+MAX_SUBSTEPS = 100_000
+
 
 class UAVARMPlant(boot.CoreSlave):
     """The plant FMU; variables from ``fmi_support.plant_spec()``."""
@@ -29,6 +46,13 @@ class UAVARMPlant(boot.CoreSlave):
         self._model = None         # PlantModel once initialized
         self._model_params = None  # the parameter values it was built with
         self._y = None             # output values (spec order) at the current communication point
+        plant = core.plant
+        self._envelope = {
+            **{n: (MAX_COMMAND, "N" if n == "u.f" else "N.m", "commands beyond it saturate anyway")
+               for n in fmi.U_NAMES},
+            **{f"wind.{k}": (plant.MAX_SPEED, "m/s", "the body speed envelope, plant.MAX_SPEED") for k in "xyz"},
+            **{f"F_ext.{k}": (MAX_FORCE, "N", "uavarm_plant_slave.MAX_FORCE") for k in "xyz"},
+        }
 
     def _build_model(self):
         values = self.param_values()
@@ -56,14 +80,22 @@ class UAVARMPlant(boot.CoreSlave):
                 self._y = self._vector(self._model)
             else:
                 # Initialization mode (or a failed instance): the initial outputs of the current
-                # parameters, NaN if no model can be built from them.
+                # parameters. If no model can be built from them, there are none: the getter
+                # answers NaN with fmi2Error naming the parameter, and nothing is cached.
                 try:
                     self._y = self._vector(self._build_model()[0])
-                except Exception:
-                    self._y = [_NAN] * len(self._output_names)
+                except Exception as exc:
+                    self._error(f"{self.modelName}: the outputs are undefined: {exc}")
+                    return [_NAN] * len(self._output_names)
         return self._y
 
     def _step(self, t, h):
+        n_sub = h / self._model.params.solver.h_max
+        if n_sub > MAX_SUBSTEPS:
+            self._error(f"step from t = {boot.fmt_time(t)} s by h = {h!r} s refused: it would take {n_sub:.3g} "
+                        f"sub-steps of solver.h_max = {self._model.params.solver.h_max!r} s, more than "
+                        f"{MAX_SUBSTEPS}; step in shorter pieces; state unchanged")
+            return False
         u, wind, f_ext = fmi.plant_step_inputs(self._inputs)
         try:
             self._model.step(h, u, wind, f_ext)

@@ -7,10 +7,11 @@ those samples).
 
 A relative ``waypoints.file`` is looked up in the FMU's resources folder first (the bundled
 example is ``uavarm_core/data/waypoints_example.csv`` there), then in the working directory.
-A missing or malformed file is logged at exitInitializationMode (file, line, what is wrong)
-and every step is refused.
+A missing or malformed file makes exitInitializationMode return fmi2Error with a message naming
+the file, the line and what is wrong, and every step is refused.
 """
 import copy
+import math
 import os
 
 import uavarm_boot
@@ -74,16 +75,27 @@ class UAVARMReference(boot.CoreSlave):
 
     def _output_values(self):
         if self._y is None:
+            # No generator can be built from the parameters (initialization mode, or a failed
+            # instance): no outputs. NaN with fmi2Error naming the problem; nothing is cached.
             try:
                 gen = self._gen if self._gen is not None else self._build_generator()[0]
-                self._y = self._sample(gen, self._t0 if not self._initialized else self._t)
-            except Exception:
-                self._y = [_NAN] * len(self._output_names)
+                y = self._sample(gen, self._t0 if not self._initialized else self._t)
+            except Exception as exc:
+                self._error(f"{self.modelName}: the outputs are undefined: {exc}")
+                return [_NAN] * len(self._output_names)
+            self._y = y
         return self._y
 
     def _step(self, t, h):
         t_next = t + h
-        self._y = self._sample(self._gen, t_next)
+        y = self._sample(self._gen, t_next)
+        bad = next((n for n, v in zip(self._output_names, y) if not math.isfinite(v)), None)
+        if bad is not None:
+            self._error(f"step from t = {boot.fmt_time(t)} s by h = {h!r} s refused: the reference is not "
+                        f"defined at t = {boot.fmt_time(t_next)} s ({bad} = {y[self._output_names.index(bad)]!r}); "
+                        "state unchanged")
+            return False
+        self._y = y
         self._t = t_next
         return True
 

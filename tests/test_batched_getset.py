@@ -95,7 +95,7 @@ def _stepped(cls):
             assert s.slave.do_step(k * H, H)
         s.set(_controller_inputs(5))
     else:
-        s.initialize({"scenario": 2})
+        s.initialize({"scenario": 2}, t0=0.5)  # steps continue from the start time
         for k in range(4):
             assert s.slave.do_step(0.5 + k * H, H)
     s.messages()
@@ -209,7 +209,7 @@ def test_batched_and_per_variable_sets_step_to_the_same_bits(cls):
     names = PLANT_INPUTS if cls is Plant else CONTROLLER_INPUTS
     a, b = _stepped(cls), _stepped(cls)
     outs = [a.vr[n] for n in a.names("output")]
-    for k in range(6, 12):
+    for k in range(4, 10):  # steps go on from the end of the last one (t = 4 H)
         values = _plant_inputs(k) if cls is Plant else _controller_inputs(k)
         a.slave.set_real([a.vr[n] for n in names], [values[n] for n in names])
         for n in names:
@@ -261,7 +261,7 @@ def test_a_value_that_is_no_number_is_logged_and_the_others_are_set():
     assert len(calls) >= 1
     # The outputs after a step reflect the inputs that were set.
     y_before = s.slave.get_real([s.vr["p.z"]])
-    assert s.slave.do_step(10 * H, H)
+    assert s.slave.do_step(4 * H, H)  # from the end of the last step
     assert s.slave.get_real([s.vr["p.z"]]) != y_before
 
 

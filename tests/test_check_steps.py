@@ -170,8 +170,9 @@ def test_failing_fmi_call_names_fmu_call_and_time_and_cleans_up(plant, monkeypat
     with pytest.raises(StepCheckError) as info:
         check_steps(plant, stop_time=0.01, parameters={"body.m": -1.0})
     err = info.value
-    assert (err.fmu, err.call, err.time) == ("UAVARMPlant.fmu", "fmi2DoStep", 0.0)
-    assert "UAVARMPlant.fmu: fmi2DoStep failed at t = 0 s" in str(err)
+    # The impossible parameter is refused where FMI says: at fmi2ExitInitializationMode.
+    assert (err.fmu, err.call, err.time) == ("UAVARMPlant.fmu", "fmi2ExitInitializationMode", 0.0)
+    assert "UAVARMPlant.fmu: fmi2ExitInitializationMode failed at t = 0 s (status error)" in str(err)
     assert any("body.m" in line for line in err.log)  # the FMU's own reason
     assert unzipped and not any(Path(d).exists() for d in unzipped)
 

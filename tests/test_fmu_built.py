@@ -19,7 +19,7 @@ from numpy.testing import assert_allclose
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from fmu_helpers import DISCARD, ERROR, open_fmu, run_steps  # noqa: E402
+from fmu_helpers import ERROR, open_fmu, run_steps  # noqa: E402
 
 fmpy = pytest.importorskip("fmpy")
 pytest.importorskip("pythonfmu")
@@ -342,7 +342,7 @@ def test_nan_input_is_a_refused_step_and_the_instance_survives(built, opened):
     inst.set({"u.tau_z": float("nan")})
     with pytest.raises(FMICallException) as info:
         inst.fmu.doStep(currentCommunicationPoint=0.003, communicationStepSize=1e-3)
-    assert info.value.status in (DISCARD, ERROR)
+    assert info.value.status == ERROR  # the caller's error, not a step to retry (fmi2Discard)
     assert "input u.tau_z = nan at t = 0.003 s" in inst.log_text(ERROR)
     assert inst.get(PLANT_OUTPUTS) == before
     inst.set({"u.tau_z": 0.0})
@@ -358,17 +358,19 @@ def test_controller_nan_input_holds_outputs(built, opened):
     assert inst.get(CONTROLLER_OUTPUTS) == held
     with pytest.raises(FMICallException) as info:
         inst.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
-    assert info.value.status == DISCARD
+    assert info.value.status == ERROR
     assert "input ref.a.x = nan at t = 0 s" in inst.log_text(ERROR)
 
 
 def test_impossible_parameter_is_logged_and_first_step_fails(built, opened):
     inst = opened(built["UAVARMPlant"])
-    inst.initialize({"body.m": -1.0})
+    with pytest.raises(FMICallException) as info:
+        inst.initialize({"body.m": -1.0})
+    assert info.value.function == "fmi2ExitInitializationMode" and info.value.status == ERROR
     assert "body.m = -1.0: must be positive" in inst.log_text(ERROR)
     with pytest.raises(FMICallException) as info:
         inst.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
-    assert info.value.status == DISCARD
+    assert info.value.status == ERROR
     assert inst.log_text(ERROR).count("body.m") == 2
 
 
@@ -376,21 +378,23 @@ def test_percent_in_a_message_reaches_the_host_intact(built, opened, tmp_path):
     # The wrapper passes messages as printf formats: an unescaped "%s" would read garbage.
     name = str(tmp_path / "100%s_%d.csv")
     inst = opened(built["UAVARMReference"])
-    inst.initialize({"scenario": 6, "waypoints.file": name})
+    with pytest.raises(FMICallException):
+        inst.initialize({"scenario": 6, "waypoints.file": name})
     assert f"waypoint file {name}: cannot read the file" in inst.log_text(ERROR)
-    # FMPy's own logger formats with vsnprintf: it must see '%%', not a conversion. A refused
-    # step ends simulate_fmu early without an exception: pythonfmu reports fmi2Terminated
-    # after any fmi2Discard, so FMPy stops at the last successful time.
-    res = simulate_fmu(str(built["UAVARMReference"].path), stop_time=0.01, debug_logging=True,
-                       start_values={"scenario": 6, "waypoints.file": name})
-    assert res["time"][-1] == 0.0
+    # FMPy's own logger formats with vsnprintf: it must see '%%', not a conversion; the
+    # refusal is an exception at exitInitializationMode, not a silent early end.
+    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
+        simulate_fmu(str(built["UAVARMReference"].path), stop_time=0.01, debug_logging=True,
+                     start_values={"scenario": 6, "waypoints.file": name})
 
 
 def test_bad_waypoint_file_is_logged(built, opened, tmp_path):
     bad = tmp_path / "bad.csv"
     bad.write_text("t,x,y,z,phi,theta,psi\n0,0,0,1,0,0,0\n0,1,0,1,0,0,0\n")
     inst = opened(built["UAVARMReference"])
-    inst.initialize({"scenario": 6, "waypoints.file": str(bad)})
+    with pytest.raises(FMICallException) as info:
+        inst.initialize({"scenario": 6, "waypoints.file": str(bad)})
+    assert info.value.status == ERROR
     assert f"{bad}, line 3" in inst.log_text(ERROR)
     with pytest.raises(FMICallException):
         inst.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.1)

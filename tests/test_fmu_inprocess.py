@@ -241,10 +241,13 @@ def test_foreign_state_is_refused():
     s = InProcess(Plant)
     s.initialize()
     s.messages()
+    before = s.slave._get_fmu_state()
     s.slave._set_fmu_state(Ref._fmu_state_from_bytes(b"not json"))
     (status, msg), = s.messages()
-    assert status == ERROR and "cannot restore" in msg
-    assert s.slave.do_step(0.0, H) is False
+    assert status == ERROR and "setFMUstate refused" in msg and "no UAVARM-FMUSTATE header" in msg
+    # Refused means unchanged: the instance steps on as before.
+    assert s.slave._get_fmu_state() == before
+    assert s.slave.do_step(0.0, H) is True
 
 
 # ---------------------------------------------------------------------------------------------

@@ -60,6 +60,12 @@
 #ifndef UAVARM_BUILD_EXECUTABLE
 #define UAVARM_BUILD_EXECUTABLE ""
 #endif
+#ifndef UAVARM_GUID /* the modelDescription's guid; "" checks none */
+#define UAVARM_GUID ""
+#endif
+#ifndef UAVARM_BUILD_ID /* resources/uavarm_build.json's build_id, in serialized states; "" checks none */
+#define UAVARM_BUILD_ID ""
+#endif
 
 #define EXPORT __attribute__((visibility("default")))
 #define TAG "[uavarm-native " UAVARM_MODEL_IDENTIFIER "] "
@@ -97,7 +103,6 @@ typedef struct {
 /* ---- The forwarded API: name, return type, parameters, arguments, value on failure ------- */
 
 #define UAVARM_FMI2_API(X) \
-    X(fmi2SetDebugLogging, fmi2Status, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]), (c, on, n, cats), fmi2Error) \
     X(fmi2SetupExperiment, fmi2Status, (fmi2Component c, fmi2Boolean td, fmi2Real tol, fmi2Real t0, fmi2Boolean sd, fmi2Real t1), (c, td, tol, t0, sd, t1), fmi2Error) \
     X(fmi2EnterInitializationMode, fmi2Status, (fmi2Component c), (c), fmi2Error) \
     X(fmi2ExitInitializationMode, fmi2Status, (fmi2Component c), (c), fmi2Error) \
@@ -109,12 +114,6 @@ typedef struct {
     X(fmi2SetInteger, fmi2Status, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]), (c, vr, n, v), fmi2Error) \
     X(fmi2SetBoolean, fmi2Status, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]), (c, vr, n, v), fmi2Error) \
     X(fmi2SetString, fmi2Status, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]), (c, vr, n, v), fmi2Error) \
-    X(fmi2GetFMUstate, fmi2Status, (fmi2Component c, fmi2FMUstate *s), (c, s), fmi2Error) \
-    X(fmi2SetFMUstate, fmi2Status, (fmi2Component c, fmi2FMUstate s), (c, s), fmi2Error) \
-    X(fmi2FreeFMUstate, fmi2Status, (fmi2Component c, fmi2FMUstate *s), (c, s), fmi2Error) \
-    X(fmi2SerializedFMUstateSize, fmi2Status, (fmi2Component c, fmi2FMUstate s, size_t *n), (c, s, n), fmi2Error) \
-    X(fmi2SerializeFMUstate, fmi2Status, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n), (c, s, b, n), fmi2Error) \
-    X(fmi2DeSerializeFMUstate, fmi2Status, (fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s), (c, b, n, s), fmi2Error) \
     X(fmi2GetDirectionalDerivative, fmi2Status, (fmi2Component c, const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], fmi2Real dz[]), (c, u, nu, z, nz, dv, dz), fmi2Error) \
     X(fmi2SetRealInputDerivatives, fmi2Status, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer order[], const fmi2Real v[]), (c, vr, n, order, v), fmi2Error) \
     X(fmi2GetRealOutputDerivatives, fmi2Status, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer order[], fmi2Real v[]), (c, vr, n, order, v), fmi2Error) \
@@ -125,15 +124,22 @@ typedef struct {
     X(fmi2GetBooleanStatus, fmi2Status, (fmi2Component c, const fmi2StatusKind k, fmi2Boolean *v), (c, k, v), fmi2Error) \
     X(fmi2GetStringStatus, fmi2Status, (fmi2Component c, const fmi2StatusKind k, fmi2String *v), (c, k, v), fmi2Error)
 
-/* Written out below because they are traced with their arguments or need special care. */
+/* Written out below: traced with their arguments, or the loader itself checks or wraps them. */
 #define UAVARM_FMI2_SPECIAL(X) \
     X(fmi2GetTypesPlatform, const char *, (void), (), NULL) \
     X(fmi2GetVersion, const char *, (void), (), NULL) \
     X(fmi2Instantiate, fmi2Component, (fmi2String name, fmi2Type type, fmi2String guid, fmi2String resources, const fmi2CallbackFunctions *cb, fmi2Boolean visible, fmi2Boolean logging), (name, type, guid, resources, cb, visible, logging), NULL) \
     X(fmi2FreeInstance, void, (fmi2Component c), (c), ) \
+    X(fmi2SetDebugLogging, fmi2Status, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]), (c, on, n, cats), fmi2Error) \
     X(fmi2GetReal, fmi2Status, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]), (c, vr, n, v), fmi2Error) \
     X(fmi2SetReal, fmi2Status, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]), (c, vr, n, v), fmi2Error) \
-    X(fmi2DoStep, fmi2Status, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_prior), (c, t, h, no_prior), fmi2Error)
+    X(fmi2DoStep, fmi2Status, (fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_prior), (c, t, h, no_prior), fmi2Error) \
+    X(fmi2GetFMUstate, fmi2Status, (fmi2Component c, fmi2FMUstate *s), (c, s), fmi2Error) \
+    X(fmi2SetFMUstate, fmi2Status, (fmi2Component c, fmi2FMUstate s), (c, s), fmi2Error) \
+    X(fmi2FreeFMUstate, fmi2Status, (fmi2Component c, fmi2FMUstate *s), (c, s), fmi2Error) \
+    X(fmi2SerializedFMUstateSize, fmi2Status, (fmi2Component c, fmi2FMUstate s, size_t *n), (c, s, n), fmi2Error) \
+    X(fmi2SerializeFMUstate, fmi2Status, (fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n), (c, s, b, n), fmi2Error) \
+    X(fmi2DeSerializeFMUstate, fmi2Status, (fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s), (c, b, n, s), fmi2Error)
 
 #define DECLARE_POINTER(name, ret, params, args, fail) ret(*name) params;
 static struct {
@@ -449,14 +455,283 @@ __attribute__((destructor)) static void unload(void) {
     real_handle = NULL;
 }
 
+/* ---- Instances: the host's callbacks, and the status the slave meant ------------------------
+ *
+ * pythonfmu lets a Python slave return only fmi2OK, fmi2Discard (do_step returns False) or
+ * fmi2Fatal (an exception, after which its wrapper is in a bad state). The slave's real verdict
+ * is in its log: every refusal is logged with fmi2Error, every held output with fmi2Warning.
+ * So the loader hands pythonfmu a logger of its own, and each FMI call returns the worse of
+ * pythonfmu's status and the worst status logged during that call. pythonfmu forwards an
+ * instance's messages before the call that wrote them returns, in the calling thread, so a
+ * thread-local record of the current call suffices. pythonfmu always gets loggingOn (it
+ * forwards nothing otherwise); the loader passes to the host every message of status
+ * fmi2Warning or worse, and fmi2OK messages only when the host asked for logging.
+ */
+
+#define INSTANCE_MAGIC 0x55415641u /* "UAVA" */
+#define MAX_CATEGORIES 16
+
+typedef struct {
+    unsigned magic;
+    fmi2Component real;                /* pythonfmu's component */
+    fmi2CallbackLogger host_logger;    /* may be NULL */
+    fmi2ComponentEnvironment host_env;
+    fmi2CallbackFunctions mine;        /* handed to pythonfmu: our logger, the host's rest */
+    int logging_on;                    /* the host's loggingOn / fmi2SetDebugLogging */
+    size_t n_categories;               /* 0: every category */
+    char categories[MAX_CATEGORIES][64];
+    char name[256];
+} Instance;
+
+static __thread int call_worst; /* worst status logged during the current forwarded call */
+
+static int raise_worst(fmi2Status s) {
+    if ((int)s > call_worst && s <= fmi2Fatal)
+        call_worst = (int)s;
+    return call_worst;
+}
+
+/* ``message`` as a format without arguments: every '%' that is not "%%" doubled. pythonfmu's
+ * own messages (a Python exception's repr) are not escaped, and the host formats them. */
+static void emit(fmi2CallbackLogger logger, fmi2ComponentEnvironment env, const char *name, fmi2Status status,
+                 const char *category, const char *message) {
+    if (!logger)
+        return;
+    message = message ? message : "";
+    size_t len = strlen(message);
+    char *safe = malloc(2 * len + 1);
+    if (!safe)
+        return;
+    size_t j = 0;
+    for (size_t i = 0; i < len; i++) {
+        safe[j++] = message[i];
+        if (message[i] == '%') {
+            if (message[i + 1] == '%')
+                safe[j++] = message[++i];
+            else
+                safe[j++] = '%';
+        }
+    }
+    safe[j] = '\0';
+    logger(env, name, status, category ? category : "", safe);
+    free(safe);
+}
+
+static int wants_category(const Instance *inst, const char *category) {
+    if (!inst->logging_on)
+        return 0;
+    if (inst->n_categories == 0)
+        return 1;
+    for (size_t i = 0; i < inst->n_categories; i++)
+        if (strcmp(inst->categories[i], "logAll") == 0 || (category && strcmp(inst->categories[i], category) == 0))
+            return 1;
+    return 0;
+}
+
+/* The logger pythonfmu calls (its messages carry no arguments: see emit). */
+static void loader_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
+                          fmi2String message, ...) {
+    Instance *inst = env;
+    raise_worst(status);
+    if (!inst || !inst->host_logger)
+        return;
+    if (status == fmi2OK && !wants_category(inst, category))
+        return;
+    emit(inst->host_logger, inst->host_env, name ? name : inst->name, status, category, message);
+}
+
+/* A message of the loader itself, with its status raised into the call's status. */
+static fmi2Status loader_message(fmi2CallbackLogger logger, fmi2ComponentEnvironment env, const char *name,
+                                 fmi2Status status, const char *fmt, ...) __attribute__((format(printf, 5, 6)));
+static fmi2Status loader_message(fmi2CallbackLogger logger, fmi2ComponentEnvironment env, const char *name,
+                                 fmi2Status status, const char *fmt, ...) {
+    char text[2048];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(text, sizeof(text), fmt, ap);
+    va_end(ap);
+    raise_worst(status);
+    trace("%s", text);
+    emit(logger, env, name ? name : UAVARM_MODEL_IDENTIFIER, status,
+         status >= fmi2Error ? "logStatusError" : "logStatusWarning", text);
+    return status;
+}
+
+#define INSTANCE_ERROR(inst, ...) loader_message((inst)->host_logger, (inst)->host_env, (inst)->name, fmi2Error, __VA_ARGS__)
+
+/* The instance behind a component the host passed, or NULL (a call on no instance of ours). */
+static Instance *instance_of(fmi2Component c, const char *function) {
+    Instance *inst = c;
+    if (!inst || inst->magic != INSTANCE_MAGIC) {
+        fprintf(stderr, TAG "%s called with %p, which is not an instance of this FMU\n", function, c);
+        return NULL;
+    }
+    call_worst = fmi2OK;
+    return inst;
+}
+
+static fmi2Status combined(fmi2Status real_status) {
+    return (int)real_status > call_worst ? real_status : (fmi2Status)call_worst;
+}
+
+/* ---- FMU states: only handles this FMU gave out, only bytes it wrote ------------------------
+ *
+ * pythonfmu's fmi2FMUstate is a Python object pointer: a handle from another FMU, a freed one
+ * or a wild one would be used as a PyObject and crash the host. The loader keeps the handles
+ * it returned (fmi2GetFMUstate, fmi2DeSerializeFMUstate) until fmi2FreeFMUstate or the owner's
+ * fmi2FreeInstance, and refuses any other with fmi2Error. Serialized states are
+ *
+ *     "UAVARM-FMUSTATE 1 <model identifier> <build id> <crc32 of payload, 8 hex> <payload bytes>\n" payload
+ *
+ * (written by uavarm_boot.CoreSlave), so truncated, padded or corrupted bytes and the bytes of
+ * another FMU or build are refused here, naming the reason, before Python sees them.
+ */
+
+typedef struct {
+    fmi2FMUstate state;
+    Instance *owner;
+} StateEntry;
+
+static pthread_mutex_t states_lock = PTHREAD_MUTEX_INITIALIZER;
+static StateEntry *states;
+static size_t n_states, cap_states;
+
+static int state_known(fmi2FMUstate s) {
+    int found = 0;
+    pthread_mutex_lock(&states_lock);
+    for (size_t i = 0; i < n_states && !found; i++)
+        found = states[i].state == s;
+    pthread_mutex_unlock(&states_lock);
+    return found;
+}
+
+static int state_add(fmi2FMUstate s, Instance *owner) {
+    int ok = 1;
+    pthread_mutex_lock(&states_lock);
+    if (n_states == cap_states) {
+        size_t cap = cap_states ? 2 * cap_states : 16;
+        StateEntry *grown = realloc(states, cap * sizeof(*grown));
+        if (grown) {
+            states = grown;
+            cap_states = cap;
+        } else {
+            ok = 0;
+        }
+    }
+    if (ok)
+        states[n_states++] = (StateEntry){s, owner};
+    pthread_mutex_unlock(&states_lock);
+    return ok;
+}
+
+static void state_remove(fmi2FMUstate s) {
+    pthread_mutex_lock(&states_lock);
+    for (size_t i = 0; i < n_states; i++)
+        if (states[i].state == s) {
+            states[i] = states[--n_states];
+            break;
+        }
+    pthread_mutex_unlock(&states_lock);
+}
+
+/* Remove one state of ``owner`` from the table; NULL when it has none left. */
+static fmi2FMUstate state_take_owned(Instance *owner) {
+    fmi2FMUstate s = NULL;
+    pthread_mutex_lock(&states_lock);
+    for (size_t i = 0; i < n_states; i++)
+        if (states[i].owner == owner) {
+            s = states[i].state;
+            states[i] = states[--n_states];
+            break;
+        }
+    pthread_mutex_unlock(&states_lock);
+    return s;
+}
+
+/* CRC-32 (IEEE 802.3, as zlib.crc32). */
+static unsigned long crc32_of(const unsigned char *p, size_t n) {
+    unsigned long crc = 0xFFFFFFFFul;
+    for (size_t i = 0; i < n; i++) {
+        crc ^= p[i];
+        for (int k = 0; k < 8; k++)
+            crc = (crc >> 1) ^ (0xEDB88320ul & (0ul - (crc & 1ul)));
+    }
+    return crc ^ 0xFFFFFFFFul;
+}
+
+#define STATE_MAGIC "UAVARM-FMUSTATE "
+
+/* 1 if ``bytes`` are a serialized state of this FMU and build; else 0 and the reason in ``why``. */
+static int check_serialized(const fmi2Byte *bytes, size_t n, char *why, size_t size) {
+    if (!bytes || n == 0) {
+        snprintf(why, size, "no bytes (size %zu)", n);
+        return 0;
+    }
+    size_t magic_len = strlen(STATE_MAGIC);
+    if (n < magic_len || memcmp(bytes, STATE_MAGIC, magic_len) != 0) {
+        snprintf(why, size, "%zu bytes that are not a serialized UAVARM FMU state (no " STATE_MAGIC "header)", n);
+        return 0;
+    }
+    const char *end = memchr(bytes, '\n', n < 512 ? n : 512);
+    if (!end) {
+        snprintf(why, size, "truncated: %zu bytes end inside the state's header", n);
+        return 0;
+    }
+    char header[512];
+    size_t header_len = (size_t)(end - bytes) + 1;
+    memcpy(header, bytes, header_len - 1);
+    header[header_len - 1] = '\0';
+    int version = 0;
+    char model[128] = "", build[128] = "", crc_text[16] = "";
+    unsigned long long payload = 0;
+    if (sscanf(header, STATE_MAGIC "%d %127s %127s %15s %llu", &version, model, build, crc_text, &payload) != 5) {
+        snprintf(why, size, "corrupted header \"%.200s\"", header);
+        return 0;
+    }
+    if (version != 1) {
+        snprintf(why, size, "state format version %d; this FMU reads version 1", version);
+        return 0;
+    }
+    if (strcmp(model, UAVARM_MODEL_IDENTIFIER) != 0) {
+        snprintf(why, size, "a state of %.100s, not of " UAVARM_MODEL_IDENTIFIER, model);
+        return 0;
+    }
+    if (*UAVARM_BUILD_ID && strcmp(build, UAVARM_BUILD_ID) != 0) {
+        snprintf(why, size, "a state of " UAVARM_MODEL_IDENTIFIER " build %.100s; this FMU is build " UAVARM_BUILD_ID
+                 " (states move only between instances of one build)", build);
+        return 0;
+    }
+    if (payload != n - header_len) {
+        snprintf(why, size, "%s: the header announces %llu bytes of state, %zu follow",
+                 payload > n - header_len ? "truncated" : "trailing bytes", payload, n - header_len);
+        return 0;
+    }
+    char computed[16];
+    snprintf(computed, sizeof(computed), "%08lx", crc32_of((const unsigned char *)end + 1, n - header_len));
+    if (strcmp(computed, crc_text) != 0) {
+        snprintf(why, size, "corrupted: the state's CRC-32 is %s, its header says %.15s", computed, crc_text);
+        return 0;
+    }
+    return 1;
+}
+
 /* ---- The exported FMI functions --------------------------------------------------------------- */
 
 #define FORWARD(name, ret, params, args, fail) \
     EXPORT ret name params { \
         if (!ensure_loaded()) \
             return fail; \
+        Instance *inst = instance_of(c, #name); \
+        if (!inst) \
+            return fail; \
         trace("%s", #name); \
-        return real.name args; \
+        fmi2Component inner = inst->real; \
+        fmi2Status s; \
+        { \
+            fmi2Component c = inner; /* the arguments name pythonfmu's component */ \
+            s = real.name args; \
+        } \
+        return combined(s); \
     }
 UAVARM_FMI2_API(FORWARD)
 #undef FORWARD
@@ -469,53 +744,283 @@ EXPORT const char *fmi2GetVersion(void) {
     return ensure_loaded() ? real.fmi2GetVersion() : "2.0";
 }
 
+/* "file:///a/b%20c" (or file:/a, file://localhost/a) -> "/a/b c"; 0 if not a file URI. */
+static int resources_folder(const char *uri, char *out, size_t size) {
+    const char *p;
+    if (strncmp(uri, "file://localhost/", 17) == 0)
+        p = uri + 16;
+    else if (strncmp(uri, "file:///", 8) == 0)
+        p = uri + 7;
+    else if (strncmp(uri, "file:/", 6) == 0 && uri[6] != '/')
+        p = uri + 5;
+    else
+        return 0;
+    size_t j = 0;
+    for (; *p && j + 1 < size; p++) {
+        unsigned hex;
+        if (p[0] == '%' && p[1] && p[2] && sscanf(p + 1, "%2x", &hex) == 1) {
+            out[j++] = (char)hex;
+            p += 2;
+        } else {
+            out[j++] = *p;
+        }
+    }
+    out[j] = '\0';
+    return 1;
+}
+
+static int is_dir(const char *path) {
+    struct stat st;
+    return stat(path, &st) == 0 && S_ISDIR(st.st_mode);
+}
+
 EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String resources,
                                      const fmi2CallbackFunctions *cb, fmi2Boolean visible, fmi2Boolean logging) {
-    if (!ensure_loaded()) {
-        if (cb && cb->logger)
-            cb->logger(cb->componentEnvironment, name ? name : UAVARM_MODEL_IDENTIFIER, fmi2Error, "logStatusError",
-                       "%s", load_error);
+    const char *who = name ? name : UAVARM_MODEL_IDENTIFIER;
+    fmi2CallbackLogger logger = cb ? cb->logger : NULL;
+    fmi2ComponentEnvironment env = cb ? cb->componentEnvironment : NULL;
+    call_worst = fmi2OK;
+    if (!cb) {
+        fprintf(stderr, TAG "fmi2Instantiate(%s): no callback functions (FMI 2.0 requires them)\n", who);
         return NULL;
     }
-    trace("fmi2Instantiate(%s, %s)", name ? name : "", resources ? resources : "");
-    fmi2Component c = real.fmi2Instantiate(name, type, guid, resources, cb, visible, logging);
-    if (!c && cb && cb->logger)
-        cb->logger(cb->componentEnvironment, name ? name : UAVARM_MODEL_IDENTIFIER, fmi2Error, "logStatusError",
-                   "%s", TAG "instantiation failed; if the messages above name a missing module, install the "
-                   "FMU's resources/requirements.txt into the Python environment the FMU runs in "
-                   "(see UAVARM_PYTHON_VENV).");
-    return c;
+    if (!ensure_loaded()) {
+        loader_message(logger, env, who, fmi2Error, "%s", load_error);
+        return NULL;
+    }
+    trace("fmi2Instantiate(%s, %s)", who, resources ? resources : "");
+    if (type != fmi2CoSimulation) {
+        loader_message(logger, env, who, fmi2Error, "fmi2Instantiate: " UAVARM_MODEL_IDENTIFIER
+                       " is a co-simulation FMU; it cannot be instantiated for model exchange");
+        return NULL;
+    }
+    if (*UAVARM_GUID && (!guid || strcmp(guid, UAVARM_GUID) != 0)) {
+        loader_message(logger, env, who, fmi2Error, "fmi2Instantiate: GUID %s is not this FMU's %s: the host read "
+                       "the modelDescription.xml of another FMU, or of another build of " UAVARM_MODEL_IDENTIFIER,
+                       guid ? guid : "(null)", UAVARM_GUID);
+        return NULL;
+    }
+    char folder[PATH_MAX];
+    if (!resources || !resources_folder(resources, folder, sizeof(folder))) {
+        loader_message(logger, env, who, fmi2Error, "fmi2Instantiate: fmuResourceLocation %s is not a file:// URI; "
+                       "pass the URI of the extracted FMU's resources folder", resources ? resources : "(null)");
+        return NULL;
+    }
+    if (!is_dir(folder)) {
+        loader_message(logger, env, who, fmi2Error, "fmi2Instantiate: the resources folder %s does not exist; "
+                       "extract the whole FMU archive and pass its resources folder", folder);
+        return NULL;
+    }
+    Instance *inst = calloc(1, sizeof(*inst));
+    if (!inst) {
+        loader_message(logger, env, who, fmi2Error, "fmi2Instantiate: out of memory");
+        return NULL;
+    }
+    inst->host_logger = logger;
+    inst->host_env = env;
+    inst->logging_on = logging ? 1 : 0;
+    snprintf(inst->name, sizeof(inst->name), "%s", who);
+    const fmi2CallbackFunctions mine = {loader_logger, cb->allocateMemory, cb->freeMemory, cb->stepFinished, inst};
+    memcpy((void *)&inst->mine, &mine, sizeof(mine));
+    /* pythonfmu strips "file://" and decodes only %20: give it that form of the folder. */
+    char uri[PATH_MAX * 3 + 8] = "file://";
+    size_t j = strlen(uri);
+    for (const char *p = folder; *p && j + 4 < sizeof(uri); p++) {
+        if (*p == ' ') {
+            memcpy(uri + j, "%20", 3);
+            j += 3;
+        } else {
+            uri[j++] = *p;
+        }
+    }
+    uri[j] = '\0';
+    fmi2Component c = real.fmi2Instantiate(name, type, guid, uri, &inst->mine, visible, 1);
+    if (!c) {
+        loader_message(logger, env, who, fmi2Error, TAG "instantiation failed; if the messages above name a missing "
+                       "module, install the FMU's resources/requirements.txt into the Python environment the FMU "
+                       "runs in (see UAVARM_PYTHON_VENV).");
+        free(inst);
+        return NULL;
+    }
+    inst->real = c;
+    inst->magic = INSTANCE_MAGIC;
+    return inst;
 }
 
 EXPORT void fmi2FreeInstance(fmi2Component c) {
-    if (!ensure_loaded())
+    if (!ensure_loaded() || !c) /* FMI: a NULL instance is ignored */
+        return;
+    Instance *inst = instance_of(c, "fmi2FreeInstance");
+    if (!inst)
         return;
     trace("fmi2FreeInstance");
-    real.fmi2FreeInstance(c);
+    /* "frees all the allocated memory": the states this instance created and nobody freed. */
+    for (fmi2FMUstate s; (s = state_take_owned(inst)) != NULL;)
+        real.fmi2FreeFMUstate(inst->real, &s);
+    real.fmi2FreeInstance(inst->real);
+    inst->magic = 0;
+    free(inst);
+}
+
+EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]) {
+    if (!ensure_loaded())
+        return fmi2Error;
+    Instance *inst = instance_of(c, "fmi2SetDebugLogging");
+    if (!inst)
+        return fmi2Error;
+    if (n > MAX_CATEGORIES)
+        return INSTANCE_ERROR(inst, "fmi2SetDebugLogging: %zu categories; at most %d", n, MAX_CATEGORIES);
+    if (n > 0 && !cats)
+        return INSTANCE_ERROR(inst, "fmi2SetDebugLogging: %zu categories announced, no array of them", n);
+    inst->logging_on = on ? 1 : 0;
+    inst->n_categories = on ? n : 0;
+    for (size_t i = 0; i < inst->n_categories; i++)
+        snprintf(inst->categories[i], sizeof(inst->categories[i]), "%s", cats[i] ? cats[i] : "");
+    /* pythonfmu keeps logging everything to the loader, which filters (see loader_logger). */
+    return combined(real.fmi2SetDebugLogging(inst->real, 1, 0, NULL));
 }
 
 EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
     if (!ensure_loaded())
         return fmi2Error;
-    fmi2Status s = real.fmi2GetReal(c, vr, n, v);
+    Instance *inst = instance_of(c, "fmi2GetReal");
+    if (!inst)
+        return fmi2Error;
+    if (n > 0 && (!vr || !v))
+        return INSTANCE_ERROR(inst, "fmi2GetReal: NULL array for %zu values", n);
+    fmi2Status s = real.fmi2GetReal(inst->real, vr, n, v);
     if (trace_on)
         for (size_t i = 0; i < n; i++)
             trace("fmi2GetReal vr=%u -> %.17g", vr[i], v[i]);
-    return s;
+    return combined(s);
 }
 
 EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
     if (!ensure_loaded())
         return fmi2Error;
+    Instance *inst = instance_of(c, "fmi2SetReal");
+    if (!inst)
+        return fmi2Error;
+    if (n > 0 && (!vr || !v))
+        return INSTANCE_ERROR(inst, "fmi2SetReal: NULL array for %zu values", n);
     if (trace_on)
         for (size_t i = 0; i < n; i++)
             trace("fmi2SetReal vr=%u <- %.17g", vr[i], v[i]);
-    return real.fmi2SetReal(c, vr, n, v);
+    return combined(real.fmi2SetReal(inst->real, vr, n, v));
 }
 
 EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_prior) {
     if (!ensure_loaded())
         return fmi2Error;
+    Instance *inst = instance_of(c, "fmi2DoStep");
+    if (!inst)
+        return fmi2Error;
     trace("fmi2DoStep t=%.17g h=%.17g", t, h);
-    return real.fmi2DoStep(c, t, h, no_prior);
+    return combined(real.fmi2DoStep(inst->real, t, h, no_prior));
+}
+
+EXPORT fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) {
+    if (!ensure_loaded())
+        return fmi2Error;
+    Instance *inst = instance_of(c, "fmi2GetFMUstate");
+    if (!inst)
+        return fmi2Error;
+    if (!s)
+        return INSTANCE_ERROR(inst, "fmi2GetFMUstate: NULL pointer for the state");
+    if (*s) { /* FMI: a state given back to be overwritten */
+        if (!state_known(*s))
+            return INSTANCE_ERROR(inst, "fmi2GetFMUstate: %p is not an FMU state of this FMU; pass a pointer to "
+                                  "NULL for a new state", *s);
+        state_remove(*s);
+        real.fmi2FreeFMUstate(inst->real, s);
+        *s = NULL;
+    }
+    fmi2Status status = combined(real.fmi2GetFMUstate(inst->real, s));
+    if (status <= fmi2Warning && *s && !state_add(*s, inst)) {
+        real.fmi2FreeFMUstate(inst->real, s);
+        *s = NULL;
+        return INSTANCE_ERROR(inst, "fmi2GetFMUstate: out of memory");
+    }
+    return status;
+}
+
+#define REQUIRE_STATE(inst, function, s) \
+    if (!(s) || !state_known(s)) \
+        return INSTANCE_ERROR(inst, function ": %p is not an FMU state of this " UAVARM_MODEL_IDENTIFIER \
+                              " (a state comes from fmi2GetFMUstate or fmi2DeSerializeFMUstate of this FMU and " \
+                              "is valid until fmi2FreeFMUstate)", (void *)(s));
+
+EXPORT fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) {
+    if (!ensure_loaded())
+        return fmi2Error;
+    Instance *inst = instance_of(c, "fmi2SetFMUstate");
+    if (!inst)
+        return fmi2Error;
+    REQUIRE_STATE(inst, "fmi2SetFMUstate", s)
+    return combined(real.fmi2SetFMUstate(inst->real, s));
+}
+
+EXPORT fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) {
+    if (!ensure_loaded())
+        return fmi2Error;
+    Instance *inst = instance_of(c, "fmi2FreeFMUstate");
+    if (!inst)
+        return fmi2Error;
+    if (!s || !*s) /* FMI: freeing a NULL state is ignored */
+        return fmi2OK;
+    REQUIRE_STATE(inst, "fmi2FreeFMUstate", *s)
+    state_remove(*s);
+    fmi2Status status = combined(real.fmi2FreeFMUstate(inst->real, s));
+    *s = NULL;
+    return status;
+}
+
+EXPORT fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n) {
+    if (!ensure_loaded())
+        return fmi2Error;
+    Instance *inst = instance_of(c, "fmi2SerializedFMUstateSize");
+    if (!inst)
+        return fmi2Error;
+    REQUIRE_STATE(inst, "fmi2SerializedFMUstateSize", s)
+    if (!n)
+        return INSTANCE_ERROR(inst, "fmi2SerializedFMUstateSize: NULL pointer for the size");
+    return combined(real.fmi2SerializedFMUstateSize(inst->real, s, n));
+}
+
+EXPORT fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) {
+    if (!ensure_loaded())
+        return fmi2Error;
+    Instance *inst = instance_of(c, "fmi2SerializeFMUstate");
+    if (!inst)
+        return fmi2Error;
+    REQUIRE_STATE(inst, "fmi2SerializeFMUstate", s)
+    size_t needed = 0;
+    fmi2Status status = real.fmi2SerializedFMUstateSize(inst->real, s, &needed);
+    if (status > fmi2Warning)
+        return combined(status);
+    if (!b || n < needed) /* pythonfmu would write past the host's buffer */
+        return INSTANCE_ERROR(inst, "fmi2SerializeFMUstate: a buffer of %zu bytes for a state of %zu bytes "
+                              "(ask fmi2SerializedFMUstateSize)", b ? n : (size_t)0, needed);
+    return combined(real.fmi2SerializeFMUstate(inst->real, s, b, n));
+}
+
+EXPORT fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) {
+    if (!ensure_loaded())
+        return fmi2Error;
+    Instance *inst = instance_of(c, "fmi2DeSerializeFMUstate");
+    if (!inst)
+        return fmi2Error;
+    if (!s)
+        return INSTANCE_ERROR(inst, "fmi2DeSerializeFMUstate: NULL pointer for the state");
+    char why[512];
+    if (!check_serialized(b, n, why, sizeof(why)))
+        return INSTANCE_ERROR(inst, "fmi2DeSerializeFMUstate: refused: %s", why);
+    *s = NULL;
+    fmi2Status status = combined(real.fmi2DeSerializeFMUstate(inst->real, b, n, s));
+    if (status <= fmi2Warning && *s && !state_add(*s, inst)) {
+        real.fmi2FreeFMUstate(inst->real, s);
+        *s = NULL;
+        return INSTANCE_ERROR(inst, "fmi2DeSerializeFMUstate: out of memory");
+    }
+    return status;
 }

@@ -181,7 +181,41 @@ _TYPES = {"Real": Real, "Integer": Integer, "String": String}
 _NAN = float("nan")
 
 
-class CoreSlave(Fmi2Slave):
+# One reference to the slave module's globals per evaluation of the slave script by
+# pythonfmu (see _DefinedOnce): never released, on purpose.
+_PYTHONFMU_GLOBALS_REFS = []
+
+
+class _DefinedOnce(type(Fmi2Slave)):
+    """The metaclass of the slaves: a class statement that runs again returns the first class.
+
+    pythonfmu 0.7.0 finds the slave class by evaluating the slave script again at every
+    fmi2Instantiate, with the module's globals and fresh locals, and then
+
+    - keeps a list of each new class's MRO that it never releases: every instance would leak
+      a whole class (~60 kB), so the memory of a host that instantiates often would grow
+      without bound. Returning the class already in the module makes that evaluation define
+      nothing new;
+    - releases the module's globals dictionary once, though it holds only a borrowed
+      reference. The leaked classes' functions used to hold the references that hid this;
+      now each evaluation stores one reference to the globals in ``_PYTHONFMU_GLOBALS_REFS``
+      (8 bytes), or the dictionary would be freed under the module after a few instances.
+    """
+
+    def __new__(mcls, name, bases, namespace, **kwargs):
+        module = sys.modules.get(namespace.get("__module__"))
+        existing = getattr(module, name, None) if module is not None else None
+        if (isinstance(existing, mcls) and existing.__module__ == namespace.get("__module__")
+                and existing.__qualname__ == namespace.get("__qualname__")):
+            cell = namespace.get("__classcell__")  # zero-argument super() of the discarded body
+            if cell is not None:
+                cell.cell_contents = existing
+            _PYTHONFMU_GLOBALS_REFS.append(vars(module))
+            return existing
+        return super().__new__(mcls, name, bases, namespace, **kwargs)
+
+
+class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
     """An FMU that adapts one object of the core: variables from an ``FmuSpec``, parameters in
     a parameter dataclass, inputs in a dict, and FMI calls that never raise.
 

@@ -107,7 +107,6 @@ typedef struct {
     X(fmi2EnterInitializationMode, fmi2Status, (fmi2Component c), (c), fmi2Error) \
     X(fmi2ExitInitializationMode, fmi2Status, (fmi2Component c), (c), fmi2Error) \
     X(fmi2Terminate, fmi2Status, (fmi2Component c), (c), fmi2Error) \
-    X(fmi2Reset, fmi2Status, (fmi2Component c), (c), fmi2Error) \
     X(fmi2GetInteger, fmi2Status, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]), (c, vr, n, v), fmi2Error) \
     X(fmi2GetBoolean, fmi2Status, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]), (c, vr, n, v), fmi2Error) \
     X(fmi2GetString, fmi2Status, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]), (c, vr, n, v), fmi2Error) \
@@ -130,6 +129,7 @@ typedef struct {
     X(fmi2GetVersion, const char *, (void), (), NULL) \
     X(fmi2Instantiate, fmi2Component, (fmi2String name, fmi2Type type, fmi2String guid, fmi2String resources, const fmi2CallbackFunctions *cb, fmi2Boolean visible, fmi2Boolean logging), (name, type, guid, resources, cb, visible, logging), NULL) \
     X(fmi2FreeInstance, void, (fmi2Component c), (c), ) \
+    X(fmi2Reset, fmi2Status, (fmi2Component c), (c), fmi2Error) \
     X(fmi2SetDebugLogging, fmi2Status, (fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]), (c, on, n, cats), fmi2Error) \
     X(fmi2GetReal, fmi2Status, (fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]), (c, vr, n, v), fmi2Error) \
     X(fmi2SetReal, fmi2Status, (fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]), (c, vr, n, v), fmi2Error) \
@@ -774,6 +774,16 @@ static int is_dir(const char *path) {
     return stat(path, &st) == 0 && S_ISDIR(st.st_mode);
 }
 
+/* pythonfmu forwards the messages its slave logged in its constructor (fmi2Instantiate, and
+ * fmi2Reset, which constructs the slave again) only with the next call, and an fmi2FreeInstance
+ * that comes first with them still queued crashes the host (pythonfmu 0.7.0). An empty
+ * fmi2GetReal delivers them at once, within the call that wrote them. */
+static fmi2Status flush_constructor_log(fmi2Component real_c) {
+    fmi2Real none[1];
+    fmi2ValueReference no_vr[1] = {0};
+    return real.fmi2GetReal(real_c, no_vr, 0, none);
+}
+
 EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String resources,
                                      const fmi2CallbackFunctions *cb, fmi2Boolean visible, fmi2Boolean logging) {
     const char *who = name ? name : UAVARM_MODEL_IDENTIFIER;
@@ -844,6 +854,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     }
     inst->real = c;
     inst->magic = INSTANCE_MAGIC;
+    flush_constructor_log(c);
     return inst;
 }
 
@@ -860,6 +871,19 @@ EXPORT void fmi2FreeInstance(fmi2Component c) {
     real.fmi2FreeInstance(inst->real);
     inst->magic = 0;
     free(inst);
+}
+
+EXPORT fmi2Status fmi2Reset(fmi2Component c) {
+    if (!ensure_loaded())
+        return fmi2Error;
+    Instance *inst = instance_of(c, "fmi2Reset");
+    if (!inst)
+        return fmi2Error;
+    trace("fmi2Reset");
+    fmi2Status s = real.fmi2Reset(inst->real);
+    if (s <= fmi2Warning)
+        flush_constructor_log(inst->real);
+    return combined(s);
 }
 
 EXPORT fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]) {

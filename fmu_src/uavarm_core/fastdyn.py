@@ -932,7 +932,9 @@ class FastDynamics:
     def _build(self, tr: _Tracer, fname: str, args, outputs, ret: str = "list"):
         src = tr.emit(fname, args, outputs, ret)
         self.sources[fname] = src
-        return _compile(src, fname, f"{fname} n={self.n} id={id(self):x}",
+        # Named by the source, not the instance: linecache keeps every name it is given, and a
+        # host that instantiates the FMU again and again would keep every copy.
+        return _compile(src, fname, f"{fname} n={self.n} src={hash(src) & 0xFFFFFFFF:08x}",
                         len(outputs) if ret == "pack" else None)
 
     def accel(self, R, q, xi, tau, f_tool_world=(0.0, 0.0, 0.0)):

@@ -1,6 +1,8 @@
 """The master's configuration: one object that says what to run, never thirty keywords."""
 from __future__ import annotations
 
+import math
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -9,6 +11,9 @@ import numpy as np
 
 GAUSS_SEIDEL = "gauss-seidel"
 JACOBI = "jacobi"
+# stop_time - start_time must be a whole number of steps to this relative tolerance: a step
+# that does not divide the run would silently shorten or lengthen it.
+STEP_TOLERANCE = 1e-9
 
 
 class ConfigError(ValueError):
@@ -117,27 +122,73 @@ class MasterConfig:
     initial_inputs: str = "outputs"
 
     def validate(self) -> None:
+        """Check everything that can be checked without loading an FMU.
+
+        Raises
+        ------
+        ConfigError
+            Naming the field and what is wrong with it. What needs the modelDescription
+            (variable names, causalities, types) is checked by the master before the first
+            FMI call.
+        """
+        if not isinstance(self.fmus, (list, tuple)) or not all(isinstance(f, FMUConfig) for f in self.fmus):
+            raise ConfigError(f"fmus must be a list of FMUConfig, not {self.fmus!r}")
         names = [f.name for f in self.fmus]
         if len(set(names)) != len(names):
-            raise ConfigError(f"instance names must be unique: {names}")
+            twice = sorted({n for n in names if names.count(n) > 1})
+            raise ConfigError(f"instance names must be unique: {twice} appear more than once in {names}")
         if not self.fmus:
             raise ConfigError("no FMU to run")
+        for f in self.fmus:
+            if not isinstance(f.name, str) or not f.name or "." in f.name:
+                raise ConfigError(f"instance name {f.name!r}: must be a non-empty string without '.' "
+                                  "(result columns and connections are '<instance>.<variable>')")
+            if not isinstance(f.parameters, dict) or not all(isinstance(k, str) for k in f.parameters):
+                raise ConfigError(f"FMU {f.name}: parameters must be a dict of variable name to value, "
+                                  f"not {f.parameters!r}")
+        for label in ("start_time", "stop_time", "step"):
+            value = getattr(self, label)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ConfigError(f"{label} = {value!r}: must be a finite number of seconds")
         if not self.step > 0.0:
             raise ConfigError(f"step = {self.step!r}: must be positive")
         if not self.stop_time > self.start_time:
             raise ConfigError(f"stop_time {self.stop_time!r} must exceed start_time {self.start_time!r}")
+        span = self.stop_time - self.start_time
+        n = round(span / self.step)
+        if n < 1 or abs(n * self.step - span) > STEP_TOLERANCE * max(span, self.step):
+            raise ConfigError(f"step {self.step!r} s does not divide the run from {self.start_time!r} to "
+                              f"{self.stop_time!r} s ({span / self.step:.6g} steps); choose a step that divides "
+                              "it, or another stop_time")
         if self.algorithm not in (GAUSS_SEIDEL, JACOBI):
             raise ConfigError(f"algorithm must be {GAUSS_SEIDEL!r} or {JACOBI!r}, not {self.algorithm!r}")
         if self.initial_inputs not in ("outputs", "zero"):
             raise ConfigError(f"initial_inputs must be 'outputs' or 'zero', not {self.initial_inputs!r}")
         if self.output_interval is not None:
-            ratio = self.output_interval / self.step
-            if self.output_interval <= 0.0 or abs(ratio - round(ratio)) > 1e-9:
+            interval = self.output_interval
+            ok = isinstance(interval, (int, float)) and math.isfinite(interval) and interval > 0.0
+            ratio = interval / self.step if ok else math.nan
+            if not ok or abs(ratio - round(ratio)) > 1e-9:
                 raise ConfigError(
                     f"output_interval {self.output_interval!r} must be a positive multiple of step {self.step!r}")
+        for c in self.connections:
+            if not (isinstance(c, (tuple, list)) and len(c) == 2 and all(isinstance(x, str) for x in c)):
+                raise ConfigError(f"connection {c!r}: must be a pair of strings "
+                                  "('<instance>.<output>', '<instance>.<input>')")
+        if self.record is not None and (isinstance(self.record, str) or
+                                        not all(isinstance(r, str) for r in self.record)):
+            raise ConfigError(f"record must be a list of '<instance>.<variable>' strings, not {self.record!r}")
+        if not all(isinstance(sig, InputSignal) for sig in self.inputs):
+            raise ConfigError(f"inputs must be a list of InputSignal, not {self.inputs!r}")
         for f in self.fmus:
-            if not Path(f.path).is_file():
+            path = Path(f.path)
+            if not path.is_file():
                 raise ConfigError(f"FMU {f.name}: no file {f.path}")
+            if not zipfile.is_zipfile(path):
+                raise ConfigError(f"FMU {f.name}: {f.path} is not an FMU (not a zip archive)")
+            with zipfile.ZipFile(path) as zf:
+                if "modelDescription.xml" not in zf.namelist():
+                    raise ConfigError(f"FMU {f.name}: {f.path} has no modelDescription.xml: not an FMU")
 
     @property
     def n_steps(self) -> int:

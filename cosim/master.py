@@ -79,7 +79,11 @@ class _Instance:
 
 def _load(cfg_fmu) -> _Instance:
     path = Path(cfg_fmu.path)
-    md = read_model_description(str(path))
+    try:
+        md = read_model_description(str(path))
+    except Exception as exc:  # FMPy's parser: a broken or foreign modelDescription
+        raise ConfigError(f"FMU {cfg_fmu.name}: cannot read the modelDescription of {path} "
+                          f"({type(exc).__name__}: {exc})") from None
     if md.coSimulation is None:
         raise ConfigError(f"FMU {cfg_fmu.name}: {path} is not a co-simulation FMU")
     unzip = extract(str(path))
@@ -173,6 +177,7 @@ class Master:
             connections = [(_split(a, instances), _split(b, instances)) for a, b in cfg.connections]
             self._check_connections(instances, connections)
             ext = [(_split(s.target, instances), s) for s in cfg.inputs]
+            self._check_external_inputs(instances, connections, ext)
             if cfg.algorithm == GAUSS_SEIDEL:
                 plan = exchange_plan(instances, connections)
             else:
@@ -238,6 +243,17 @@ class Master:
             seen[(d, i)] = f"{s}.{o}"
 
     @staticmethod
+    def _check_external_inputs(instances, connections, ext):
+        fed = {dst for _, dst in connections}
+        for (n, v), sig in ext:
+            var = instances[n].vars[v]
+            if var.causality != "input" or var.type != "Real":
+                raise ConfigError(f"input signal {sig.target}: {n}.{v} is a {var.causality} {var.type}, "
+                                  "not a Real input")
+            if (n, v) in fed:
+                raise ConfigError(f"input signal {sig.target}: {n}.{v} is also fed by a connection")
+
+    @staticmethod
     def _record_list(instances, record):
         if record is None:
             return [(n, v.name) for n, inst in instances.items()
@@ -291,7 +307,7 @@ class Master:
             try:
                 val = fmi_value(v.type, value)
                 val = val.encode("utf-8") if v.type == "String" else val
-            except ValueError:
+            except (ValueError, TypeError):
                 raise MasterError(inst.name, "set parameter", t0, None, inst.log,
                                   f"{pname} = {value!r} is not a valid {v.type}") from None
             self._call(inst, f"fmi2Set{v.type}", t0, setter, [v.valueReference], [val])

@@ -69,7 +69,7 @@ class UAVARMController(boot.CoreSlave):
                          core=core, **kwargs)
         self._ctrl = None          # Controller once initialized
         self._ctrl_params = None   # the parameter values it was built with
-        self._provisional = None   # (values, Controller or None) for initialization mode
+        self._provisional = None   # (Controller, its parameter values) or (None, why) for initialization mode
         self._y = None             # output values (spec order) for the current inputs and state
         self._last_valid = None    # the last outputs the law produced, {name: value}
         self._t = 0.0              # current communication point
@@ -103,7 +103,13 @@ class UAVARMController(boot.CoreSlave):
 
     def _initialize(self):
         self._t = self._t0
-        self._ctrl, self._ctrl_params = self._build_controller()
+        # The controller built for the initialization-mode outputs, if the parameters are the
+        # same (building one compiles the model terms it uses).
+        if self._provisional is not None and self._provisional[0] is not None \
+                and self._provisional[1] == self.param_values():
+            self._ctrl, self._ctrl_params = self._provisional
+        else:
+            self._ctrl, self._ctrl_params = self._build_controller()
         self._provisional = None
         self._y = None
         # Compute the outputs now: a mode that cannot run or a singular reference is then

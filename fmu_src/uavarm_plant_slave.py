@@ -46,6 +46,7 @@ class UAVARMPlant(boot.CoreSlave):
         self._model = None         # PlantModel once initialized
         self._model_params = None  # the parameter values it was built with
         self._y = None             # output values (spec order) at the current communication point
+        self._provisional = None   # (model, parameter values) built for initialization-mode outputs
         plant = core.plant
         self._envelope = {
             **{n: (MAX_COMMAND, "N" if n == "u.f" else "N.m", "commands beyond it saturate anyway")
@@ -65,13 +66,21 @@ class UAVARMPlant(boot.CoreSlave):
     def _invalidate(self):
         if not self._initialized:
             self._y = None  # parameters changed: initial outputs to recompute
+            self._provisional = None
 
     def _vector(self, model):
         y = model.outputs()
         return [float(y[n]) for n in self._output_names]
 
     def _initialize(self):
-        self._model, self._model_params = self._build_model()
+        # The model built for the initialization-mode outputs, if the parameters are the same:
+        # building one traces and compiles its kernels.
+        if self._provisional is not None and self._provisional[1] == self.param_values():
+            self._model, self._model_params = self._provisional
+            self._model.t = self._t0
+        else:
+            self._model, self._model_params = self._build_model()
+        self._provisional = None
         self._y = self._vector(self._model)
 
     def _output_values(self):
@@ -83,7 +92,8 @@ class UAVARMPlant(boot.CoreSlave):
                 # parameters. If no model can be built from them, there are none: the getter
                 # answers NaN with fmi2Error naming the parameter, and nothing is cached.
                 try:
-                    self._y = self._vector(self._build_model()[0])
+                    self._provisional = self._build_model()
+                    self._y = self._vector(self._provisional[0])
                 except Exception as exc:
                     self._error(f"{self.modelName}: the outputs are undefined: {exc}")
                     return [_NAN] * len(self._output_names)

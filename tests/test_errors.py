@@ -9,6 +9,7 @@ fmi2Discard do not raise in FMPy; those calls go to the binary's raw function.
 from __future__ import annotations
 
 import ctypes
+from collections import Counter
 import math
 import os
 import re
@@ -639,3 +640,128 @@ def test_every_row_of_the_readme_error_contract_names_a_test_of_this_file():
         named = re.findall(r"`(test_\w+)`", row)
         assert named, f"no test named in the row {row!r}"
         assert set(named) <= here, f"{set(named) - here} of {row!r} are not tests of tests/test_errors.py"
+
+
+# ---------------------------------------------------------------------------------------------
+# The master under bad configuration
+# ---------------------------------------------------------------------------------------------
+
+def _three(built_fmus, **kwargs):
+    from cosim.config import FMUConfig, MasterConfig
+    from cosim.master import connect_by_name
+
+    paths = {"plant": built_fmus["UAVARMPlant"].path, "controller": built_fmus["UAVARMController"].path,
+             "reference": built_fmus["UAVARMReference"].path}
+    fmus = [FMUConfig(name, path) for name, path in paths.items()]
+    return MasterConfig(fmus=fmus, connections=connect_by_name(paths), **{"stop_time": 0.01, "step": 1e-3, **kwargs})
+
+
+def _failure_of(cfg):
+    """The ConfigError or MasterError a run of ``cfg`` ends with (raised or in the result)."""
+    from cosim.config import ConfigError
+    from cosim.master import Master, MasterError
+
+    try:
+        result = Master(cfg).run()
+    except (ConfigError, MasterError) as exc:
+        return exc
+    assert result.error is not None, "the bad configuration ran"
+    return result.error
+
+
+def test_bad_master_configurations_are_named_errors_never_fmpys_tracebacks(built_fmus, tmp_path):
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    from cosim.config import ConfigError
+    from cosim.master import MasterError
+
+    md = {n: read_model_description(str(built_fmus[f].path)) for n, f in
+          (("plant", "UAVARMPlant"), ("controller", "UAVARMController"), ("reference", "UAVARMReference"))}
+    inputs = {n: [v.name for v in m.modelVariables if v.causality == "input"] for n, m in md.items()}
+    params = {n: [(v.name, v.type) for v in m.modelVariables if v.causality == "parameter"] for n, m in md.items()}
+    names = st.text("abcdefghijklmnopqrstuvwxyz_", min_size=3, max_size=10).map(lambda s: "no_" + s)
+    instance = st.sampled_from(["plant", "controller", "reference"])
+    not_a_file = tmp_path / "not_an_fmu.fmu"
+    not_a_file.write_text("hello")
+
+    @st.composite
+    def defect(draw):
+        kind = draw(st.sampled_from(["missing file", "not an FMU", "unknown connection", "unknown parameter",
+                                     "unknown record", "wrong type", "input to input", "duplicate name",
+                                     "step does not divide"]))
+        cfg = _three(built_fmus)
+        who = draw(instance)
+        index = ["plant", "controller", "reference"].index(who)
+        if kind == "missing file":
+            cfg.fmus[index].path = tmp_path / f"{draw(names)}.fmu"
+            return cfg, ConfigError, [str(cfg.fmus[index].path), "no file"]
+        if kind == "not an FMU":
+            cfg.fmus[index].path = not_a_file
+            return cfg, ConfigError, [str(not_a_file), "not an FMU"]
+        if kind == "unknown connection":
+            bad = draw(names)
+            cfg.connections.append((f"{who}.{bad}", "plant.u.f"))
+            return cfg, ConfigError, [bad, "has no variable"]
+        if kind == "unknown parameter":
+            bad = draw(names)
+            cfg.fmus[index].parameters[bad] = 1.0
+            return cfg, MasterError, [bad, "has no variable"]
+        if kind == "unknown record":
+            bad = draw(names)
+            cfg.record = [f"{who}.{bad}"]
+            return cfg, ConfigError, [bad]
+        if kind == "wrong type":
+            name, vtype = draw(st.sampled_from([p for p in params[who] if p[1] in ("Real", "Integer")]))
+            value = draw(st.sampled_from(["fast", None, [1.0], {"a": 1}] + ([2.5, "3.5"] if vtype == "Integer" else [])))
+            cfg.fmus[index].parameters[name] = value
+            return cfg, MasterError, [name, f"is not a valid {vtype}"]
+        if kind == "input to input":
+            a = draw(st.sampled_from(inputs["plant"]))
+            b = draw(st.sampled_from(inputs["controller"]))
+            cfg.connections.append((f"plant.{a}", f"controller.{b}"))
+            return cfg, ConfigError, [f"plant.{a}", "is not an output"]
+        if kind == "duplicate name":
+            cfg.fmus[(index + 1) % 3].name = cfg.fmus[index].name
+            return cfg, ConfigError, [cfg.fmus[index].name, "unique"]
+        steps = draw(st.floats(3e-4, 3e-3).filter(lambda h: abs(0.01 / h - round(0.01 / h)) > 1e-6))
+        cfg.step = steps
+        return cfg, ConfigError, [repr(steps), "does not divide"]
+
+    seen = Counter()
+
+    @settings(max_examples=18, deadline=None, database=None, derandomize=True,
+              suppress_health_check=list(HealthCheck))
+    @given(defect())
+    def check(case):
+        cfg, kind, words = case
+        exc = _failure_of(cfg)
+        assert isinstance(exc, kind), f"{type(exc).__name__}: {exc}"
+        for word in words:
+            assert word in str(exc), f"{word!r} not in {exc}"
+        # Raised by the kit itself: no frame of the traceback's origin is inside FMPy.
+        tb = exc.__traceback__
+        while tb is not None and tb.tb_next is not None:
+            tb = tb.tb_next
+        if tb is not None:
+            assert "fmpy" not in tb.tb_frame.f_code.co_filename
+        seen[words[-1]] += 1
+
+    check()
+    assert len(seen) >= 6, seen
+
+
+def test_a_failure_in_the_middle_of_a_run_keeps_the_results_before_it(built_fmus, tmp_path):
+    from cosim.config import InputSignal
+    from cosim.master import Master
+
+    cfg = _three(built_fmus, stop_time=0.02, csv=tmp_path / "run.csv")
+    cfg.connections = [c for c in cfg.connections if c[1] != "plant.wind.x"]
+    cfg.inputs = [InputSignal("plant.wind.x", [0.0, 0.005, 1.0], [0.0, 500.0, 500.0], "hold")]
+    result = Master(cfg).run()
+    err = result.error
+    assert (err.fmu, err.call, err.status) == ("plant", "fmi2DoStep", ERROR)
+    assert err.time == pytest.approx(0.005)
+    assert "input wind.x = 500.0 at t = 0.005 s: outside the envelope |wind.x| <= 100 m/s" in str(err)
+    assert result.data["time"][-1] == pytest.approx(0.005) and len(result.data) == 6
+    assert all(math.isfinite(v) for v in result.data["plant.p.z"])

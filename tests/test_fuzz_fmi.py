@@ -452,7 +452,11 @@ def test_no_fmi_call_sequence_crashes_the_host_or_breaks_the_contract(built_fmus
     totals: Counter = Counter()
     failures = []
     start = time.perf_counter()
-    for b in range(batches):
+    first, last = 0, batches
+    if os.environ.get("UAVARM_FUZZ_BATCHES"):  # "first:last", to run one profile in parallel processes
+        first, last = (int(x) for x in os.environ["UAVARM_FUZZ_BATCHES"].split(":"))
+    batches = last - first
+    for b in range(first, last):
         for name in names:
             seed = 0 if profile == "ci" else 1000 * (b + 1) + FMU_NAMES.index(name)
             stats, failure = run_isolated(built_fmus[name].path, per_batch, calls, seed, timeout, tmp_path)

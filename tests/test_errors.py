@@ -625,6 +625,37 @@ def test_fmucheck_reports_the_loaders_refusal_of_a_wrong_guid(built_fmus, tmp_pa
     assert "GUID {11111111-2222-3333-4444-555555555555} is not this FMU's" in text, text
 
 
+def _omsimulator() -> str | None:
+    exe = os.environ.get("OMSIMULATOR") or "/work/shared/tools/omsimulator/bin/OMSimulator"
+    return exe if Path(exe).is_file() and os.access(exe, os.X_OK) else None
+
+
+def test_omsimulator_sees_an_impossible_parameter_fail_initialization(built_fmus, tmp_path):
+    exe = _omsimulator()
+    if exe is None:
+        pytest.skip("OMSimulator not found: set OMSIMULATOR to its executable")
+    script = tmp_path / "bad_mass.lua"
+    script.write_text(f"""
+oms_setTempDirectory("{tmp_path / 'oms'}")
+oms_newModel("m")
+oms_addSystem("m.root", oms_system_wc)
+oms_addSubModel("m.root.plant", "{built_fmus['UAVARMPlant'].path}")
+oms_setReal("m.root.plant.body.m", -1.0)
+oms_setStopTime("m", 0.01)
+oms_setFixedStepSize("m.root", 1e-3)
+print("instantiate status " .. tostring(oms_instantiate("m")))
+print("initialize status " .. tostring(oms_initialize("m")))
+oms_terminate("m")
+oms_delete("m")
+""")
+    env = {"PATH": "/usr/bin:/bin", "UAVARM_PYTHON_VENV": sys.prefix, "HOME": str(tmp_path)}
+    proc = subprocess.run([exe, str(script)], capture_output=True, text=True, timeout=300, env=env, cwd=tmp_path)
+    text = proc.stdout + proc.stderr
+    assert "instantiate status 0" in text, text
+    assert "UAVARMPlant: body.m = -1.0: must be positive" in text
+    assert "fmi2_exitInitializationMode failed" in text and "initialize status 3" in text
+
+
 # ---------------------------------------------------------------------------------------------
 # The README's table names a test for every row
 # ---------------------------------------------------------------------------------------------

@@ -10,7 +10,10 @@ environment that has numpy. So :func:`add_native_loader` compiles a small loader
 ``binaries/linux64/<id>.so``; pythonfmu's binary moves to ``<id>_pythonfmu.so`` beside it. On the
 first FMI call the loader makes libpython global if the process has no Python yet, starts the
 interpreter in the right virtual environment if nobody has, and forwards the complete FMI 2.0
-co-simulation API to pythonfmu's binary. In a Python host it only forwards.
+co-simulation API to pythonfmu's binary. In every host it also returns, for each call, the
+status the slave logged (pythonfmu can return only fmi2OK, fmi2Discard and fmi2Fatal), and it
+checks the GUID at ``fmi2Instantiate``, the resources folder, FMU state handles and serialized
+states (the README's error contract).
 
 What a non-Python host needs at run time:
 

@@ -23,13 +23,18 @@
  *      released; the interpreter is never finalized (numpy cannot be imported again after
  *      Py_Finalize, so a host that unloads one FMU and loads another keeps working);
  *   3. dlopens pythonfmu's binary and forwards the whole FMI 2.0 co-simulation API to it, and
- *      works around pythonfmu's double free at exit (see release_pythonfmu_state).
+ *      works around pythonfmu's double free at exit (see release_pythonfmu_state);
+ *   4. gives the host the status the slave means: each call returns the worst of pythonfmu's
+ *      status and the statuses the slave logged during it (pythonfmu itself can return only
+ *      fmi2OK, fmi2Discard and fmi2Fatal; see "Instances" below), and checks what Python cannot
+ *      see: the GUID, the resources folder, FMU state handles and serialized states.
  *
  * A failure is reported through the host's fmi2CallbackLogger at fmi2Instantiate (and on
  * stderr). UAVARM_NATIVE_TRACE=1 prints each forwarded call on stderr.
  *
  * Compiled by build_fmu/native.py with -DUAVARM_MODEL_IDENTIFIER, -DUAVARM_REAL_LIBRARY,
- * -DUAVARM_LIBPYTHON_SONAME, -DUAVARM_BUILD_LIBPYTHON, -DUAVARM_BUILD_EXECUTABLE and the include
+ * -DUAVARM_LIBPYTHON_SONAME, -DUAVARM_BUILD_LIBPYTHON, -DUAVARM_BUILD_EXECUTABLE, -DUAVARM_GUID,
+ * -DUAVARM_BUILD_ID and the include
  * folder of the building interpreter (Python.h for the PyConfig layout; nothing is linked).
  */
 #define _GNU_SOURCE

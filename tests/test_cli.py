@@ -54,7 +54,8 @@ def test_run_reports_a_bad_override(cli_dist, tmp_path):
     code, out = uavarm("--dist", cli_dist, "run", "hover", "--t-end", "0.1", "--no-plots",
                        "--set", "plant.body.m=-1", "--out", tmp_path)
     assert code == 1
-    assert "FAILED" in out and "body.m" in out and "fmi2DoStep" in out
+    # refused where FMI says, at initialization
+    assert "FAILED" in out and "body.m" in out and "fmi2ExitInitializationMode" in out
 
 
 def test_validate_passes_on_the_shipped_fmus(cli_dist):

@@ -415,7 +415,9 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
             if not math.isfinite(t0):
                 self._error(f"setupExperiment: start time {t0!r} s must be finite (ignored)")
                 return
-            self._t0 = t0
+            if t0 != self._t0:
+                self._t0 = t0
+                self._invalidate()  # outputs read before (the reference's) were those of the old start
         except Exception as exc:  # never let an exception reach the wrapper
             self._internal("setup_experiment", exc)
 

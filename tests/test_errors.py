@@ -796,3 +796,21 @@ def test_a_failure_in_the_middle_of_a_run_keeps_the_results_before_it(built_fmus
     assert "input wind.x = 500.0 at t = 0.005 s: outside the envelope |wind.x| <= 100 m/s" in str(err)
     assert result.data["time"][-1] == pytest.approx(0.005) and len(result.data) == 6
     assert all(math.isfinite(v) for v in result.data["plant.p.z"])
+
+
+def test_outputs_read_before_setup_experiment_follow_the_new_start_time(opened):
+    # Found by the fuzzer: the reference's outputs, read before fmi2SetupExperiment, stayed
+    # those of t = 0, and a state taken then restored them at the new start time.
+    inst = opened("UAVARMReference")
+    inst.set({"scenario": 2})
+    at_zero = outputs(inst)
+    inst.fmu.setupExperiment(startTime=1.5)
+    moved = outputs(inst)
+    assert moved != at_zero
+    state = inst.fmu.getFMUstate()
+    inst.fmu.setFMUstate(state)
+    assert outputs(inst) == moved
+    inst.fmu.freeFMUstate(state)
+    inst.fmu.enterInitializationMode()
+    inst.fmu.exitInitializationMode()
+    assert outputs(inst) == moved

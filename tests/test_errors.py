@@ -34,7 +34,7 @@ from fmpy.fmi2 import FMU2Slave, fmi2FMUstate, fmi2Real, fmi2ValueReference  # n
 
 from uavarm_core.params import PlantParams  # noqa: E402
 from uavarm_core.plant import PlantModel  # noqa: E402
-from uavarm_core.signals import CONTROLLER_INPUTS, CONTROLLER_OUTPUTS, PLANT_OUTPUTS, STATE_NAMES  # noqa: E402
+from uavarm_core.signals import CONTROLLER_INPUTS, STATE_NAMES  # noqa: E402
 
 H = 1e-3
 HOVER_THRUST = PlantModel(PlantParams()).chain.total_mass * PlantParams().g

@@ -205,8 +205,8 @@ def run_batch(fmu_path: Path, n_sequences: int, n_calls: int, seed: int, trace_p
         def exit_initialization(self):
             fn = self._dll("fmi2ExitInitializationMode")
             was = self.phase
-            code = self._checked("fmi2ExitInitializationMode", lambda: fn(self.fmu.component),
-                                 state_must_hold=was != "initialization")
+            self._checked("fmi2ExitInitializationMode", lambda: fn(self.fmu.component),
+                          state_must_hold=was != "initialization")
             if was == "initialization":
                 self.phase = "step"  # also when refused: the instance is then failed, by contract
 

@@ -22,7 +22,8 @@ example that was running, written to a trace file as they go) instead of killing
 
 Profiles: the CI profile (the default; a few hundred sequences) runs with ``python -m pytest``.
 The long profile runs at least 10 000 sequences: ``UAVARM_FUZZ=long python -m pytest -q -s
-tests/test_fuzz_fmi.py`` (``UAVARM_FUZZ_SEQUENCES`` sets the total). The counts are printed.
+tests/test_fuzz_fmi.py`` (``UAVARM_FUZZ_SEQUENCES`` sets the total; ``UAVARM_FUZZ_FMUS`` and
+``UAVARM_FUZZ_BATCHES=first:last`` split it over processes). The counts are printed.
 """
 from __future__ import annotations
 
@@ -50,7 +51,7 @@ FMU_NAMES = ("UAVARMPlant", "UAVARMController", "UAVARMReference")
 
 # (batches per FMU, sequences per batch, calls per sequence, seconds allowed per batch). A batch
 # that neither ends nor crashes within its time is reported as a hang.
-PROFILES = {"ci": (1, 60, 12, 300), "long": (12, 280, 12, 1800)}
+PROFILES = {"ci": (1, 100, 12, 300), "long": (12, 280, 12, 1800)}
 
 # Values a host might set: the ordinary, the absurd and the IEEE corner cases.
 SPECIAL_VALUES = (0.0, -0.0, 1.0, -1.0, 1e-3, 0.55, 9.81, 17.1675, 1e5, 1e6, -1e6, 1e300, -1e300,

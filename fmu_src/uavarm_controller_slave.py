@@ -6,10 +6,16 @@ on the inputs and the controller state), also before the first step. ``do_step(t
 the controller's internal states (filters, integrators) over the step with the inputs held at
 ``t``.
 
-Inputs the controller cannot act on (non-finite, or an EE reference too close to the ZYX Euler
-singularity) never make a getter fail or return NaN: the outputs keep their last valid values
-(the hover command of the model copy before any) and a warning is logged; ``do_step`` then
-returns False (fmi2Discard) naming the input, with the state unchanged.
+Inputs the controller cannot act on (non-finite, outside the envelope below, or an EE reference
+too close to the ZYX Euler singularity) never make a getter fail or return NaN: the outputs keep
+their last valid values (the hover command of the model copy before any), and the getter
+returns fmi2Warning with a message naming the input; ``do_step`` then refuses the step with
+fmi2Error naming it, and the state is unchanged. No output is ever non-finite: a law whose
+result is not finite is treated the same way.
+
+The envelope of the inputs is the plant's validity envelope (``plant.MAX_*``, the measurement
+of a state the plant accepts) and, for the reference, the same bounds plus
+:data:`MAX_ANGLE`, :data:`MAX_ACCEL` and :data:`MAX_ANGULAR_ACCEL`.
 
 The coordinated and decoupled laws run as one generated kernel call per step
 (``uavarm_core.control_law``). A built FMU ships the kernels in ``resources/kernels/``
@@ -22,12 +28,13 @@ import copy
 import math
 from pathlib import Path
 
+import numpy as np
 import uavarm_boot
 
 if getattr(uavarm_boot, "BOOT_API", 0) < 2:
     raise ImportError(f"uavarm_boot at {uavarm_boot.__file__} is too old (BOOT_API < 2)")
 boot = uavarm_boot.load_bundled(__file__, "uavarm_boot")  # this FMU's own copy
-core = boot.load_bundled(__file__, "uavarm_core", submodules=("codegen", "fmi_support", "controller", "control_law"))
+core = boot.load_bundled(__file__, "uavarm_core", submodules=("codegen", "fmi_support", "controller", "control_law", "plant"))
 fmi = core.fmi_support
 
 KERNEL_FOLDER = "kernels"
@@ -50,6 +57,36 @@ def shipped_kernels(resources):
     except core.codegen.CodegenError as exc:
         return None, f"the shipped controller kernels cannot be used ({exc}); traced again"
 
+# Largest |angle| (rad) taken for a joint or an Euler angle: at 1e4 rad the angle's last bit is
+# ~2e-12 rad, beyond it sines and cosines lose the precision the law needs.
+MAX_ANGLE = 1.0e4
+# Largest |reference acceleration| component (m/s2), about 100 g: far beyond what the vehicle can follow.
+MAX_ACCEL = 1.0e3
+# Largest |reference angular acceleration| component (rad/s2).
+MAX_ANGULAR_ACCEL = 1.0e5
+
+
+def input_envelope():
+    """``{input name: (bound, unit, what)}`` of the controller's inputs (quat.* is checked by
+    the law itself: it must be a unit quaternion, or all zero)."""
+    plant = core.plant
+    env = {}
+    for k in "xyz":
+        env[f"p.{k}"] = (plant.MAX_DISTANCE, "m", "plant.MAX_DISTANCE")
+        env[f"v.{k}"] = (plant.MAX_SPEED, "m/s", "plant.MAX_SPEED")
+        env[f"omega.{k}"] = (plant.MAX_BODY_RATE, "rad/s", "plant.MAX_BODY_RATE")
+        env[f"ref.p.{k}"] = (plant.MAX_DISTANCE, "m", "plant.MAX_DISTANCE")
+        env[f"ref.v.{k}"] = (plant.MAX_SPEED, "m/s", "plant.MAX_SPEED")
+        env[f"ref.a.{k}"] = (MAX_ACCEL, "m/s2", "uavarm_controller_slave.MAX_ACCEL")
+    for k in ("phi", "theta", "psi"):
+        env[f"ref.euler.{k}"] = (MAX_ANGLE, "rad", "uavarm_controller_slave.MAX_ANGLE")
+        env[f"ref.euler_rate.{k}"] = (plant.MAX_BODY_RATE, "rad/s", "plant.MAX_BODY_RATE")
+        env[f"ref.euler_acc.{k}"] = (MAX_ANGULAR_ACCEL, "rad/s2", "uavarm_controller_slave.MAX_ANGULAR_ACCEL")
+    for j in ("1", "2"):
+        env[f"q{j}"] = (MAX_ANGLE, "rad", "uavarm_controller_slave.MAX_ANGLE")
+        env[f"dq{j}"] = (plant.MAX_JOINT_RATE, "rad/s", "plant.MAX_JOINT_RATE")
+    return env
+
 
 class UAVARMController(boot.CoreSlave):
     """The controller FMU; variables from ``fmi_support.controller_spec()``."""
@@ -59,7 +96,7 @@ class UAVARMController(boot.CoreSlave):
                          core=core, **kwargs)
         self._ctrl = None          # Controller once initialized
         self._ctrl_params = None   # the parameter values it was built with
-        self._provisional = None   # (values, Controller or None) for initialization mode
+        self._provisional = None   # (Controller, its parameter values) or (None, why) for initialization mode
         self._y = None             # output values (spec order) for the current inputs and state
         self._last_valid = None    # the last outputs the law produced (spec order)
         self._t = 0.0              # current communication point
@@ -70,17 +107,24 @@ class UAVARMController(boot.CoreSlave):
         self._from_law = tuple(law_names.index(name) for name in out_names)  # spec order <- law order
         # When the spec lists the law's outputs in the law's order, a slice does the reordering.
         self._law_prefix = len(out_names) if self._from_law == tuple(range(len(out_names))) else None
+        self._envelope = {n: b for n, b in input_envelope().items() if n in self._inputs}
 
     def _build_controller(self, report=False):
         values = self.param_values()
         kernels, note = shipped_kernels(self.resources)
         ctrl = core.controller.Controller(copy.deepcopy(self.params), kernels=kernels)
+        self._kernel_note = note  # why the shipped kernels could not be loaded ("" if they could)
         if report:
-            if ctrl.kernel_note:
-                note = f"the shipped controller kernels do not fit these parameters ({ctrl.kernel_note}); traced again"
-            if note:
-                self._warning(note)
+            self._report_kernels(ctrl)
         return ctrl, values
+
+    def _report_kernels(self, ctrl):
+        """Warn when the controller of :meth:`_build_controller` does not run the shipped kernels."""
+        note = getattr(self, "_kernel_note", "")
+        if ctrl.kernel_note:
+            note = f"the shipped controller kernels do not fit these parameters ({ctrl.kernel_note}); traced again"
+        if note:
+            self._warning(note)
 
     def _controller_now(self):
         """The controller that answers the getters: a provisional one before initialization."""
@@ -89,8 +133,8 @@ class UAVARMController(boot.CoreSlave):
         if self._provisional is None:
             try:
                 self._provisional = self._build_controller()
-            except Exception:
-                self._provisional = (None, None)
+            except Exception as exc:  # the reason goes into the getters' warning
+                self._provisional = (None, f"{type(exc).__name__}: {exc}")
         return self._provisional[0]
 
     def _flat_inputs(self):
@@ -110,7 +154,14 @@ class UAVARMController(boot.CoreSlave):
 
     def _initialize(self):
         self._t = self._t0
-        self._ctrl, self._ctrl_params = self._build_controller(report=True)
+        # The controller built for the initialization-mode outputs, if the parameters are the
+        # same (building one compiles the model terms it uses).
+        if self._provisional is not None and self._provisional[0] is not None \
+                and self._provisional[1] == self.param_values():
+            self._ctrl, self._ctrl_params = self._provisional
+            self._report_kernels(self._ctrl)
+        else:
+            self._ctrl, self._ctrl_params = self._build_controller(report=True)
         self._provisional = None
         self._y = None
         # Compute the outputs now: a mode that cannot run or a singular reference is then
@@ -127,21 +178,30 @@ class UAVARMController(boot.CoreSlave):
         """The output values (spec order) for the current inputs and state."""
         ctrl = self._controller_now()
         if ctrl is None:
+            why = self._failure or (self._provisional[1] if self._provisional else "no controller")
+            self._warning(f"{self.modelName}: no control law to evaluate ({why}); outputs held at "
+                          f"{'their last valid values' if self._last_valid else 'the fallback command'}")
             return self._held(ctrl)
         when = f"t = {boot.fmt_time(self._t)} s"
-        x = self._flat_inputs()
-        if not math.isfinite(sum(x)):
-            bad = self.non_finite_input()
-            if bad is not None:
-                self._warning(f"input {bad} = {self._inputs[bad]!r} at {when}: outputs held at their last valid values")
-                return self._held(ctrl)
+        problem = self.input_problem(self._t)
+        if problem is not None:
+            self._warning(f"{problem}; outputs held at their last valid values")
+            return self._held(ctrl)
         try:
-            y = ctrl.output_values(x)
+            with np.errstate(all="ignore"):
+                y = ctrl.output_values(self._flat_inputs())
         except Exception as exc:  # ControllerError, or a law that is not available
             self._warning(f"controller at {when}: {type(exc).__name__}: {exc}; outputs held at their last valid values")
             return self._held(ctrl)
         n = self._law_prefix
-        self._last_valid = y[:n] if n is not None else [y[k] for k in self._from_law]
+        out = y[:n] if n is not None else [y[k] for k in self._from_law]
+        if not math.isfinite(sum(out)):  # one sum: the outputs are finite at every normal step
+            bad = next((k for k, v in enumerate(out) if not math.isfinite(v)), None)
+            if bad is not None:
+                self._warning(f"controller at {when}: the law gave {self._output_names[bad]} = {out[bad]!r}; "
+                              "outputs held at their last valid values")
+                return self._held(ctrl)
+        self._last_valid = out
         return self._last_valid
 
     def _output_values(self):

@@ -95,7 +95,7 @@ def _stepped(cls):
             assert s.slave.do_step(k * H, H)
         s.set(_controller_inputs(5))
     else:
-        s.initialize({"scenario": 2})
+        s.initialize({"scenario": 2}, t0=0.5)  # steps continue from the start time
         for k in range(4):
             assert s.slave.do_step(0.5 + k * H, H)
     s.messages()
@@ -209,7 +209,7 @@ def test_batched_and_per_variable_sets_step_to_the_same_bits(cls):
     names = PLANT_INPUTS if cls is Plant else CONTROLLER_INPUTS
     a, b = _stepped(cls), _stepped(cls)
     outs = [a.vr[n] for n in a.names("output")]
-    for k in range(6, 12):
+    for k in range(4, 10):  # steps go on from the end of the last one (t = 4 H)
         values = _plant_inputs(k) if cls is Plant else _controller_inputs(k)
         a.slave.set_real([a.vr[n] for n in names], [values[n] for n in names])
         for n in names:
@@ -261,7 +261,7 @@ def test_a_value_that_is_no_number_is_logged_and_the_others_are_set():
     assert len(calls) >= 1
     # The outputs after a step reflect the inputs that were set.
     y_before = s.slave.get_real([s.vr["p.z"]])
-    assert s.slave.do_step(10 * H, H)
+    assert s.slave.do_step(4 * H, H)  # from the end of the last step
     assert s.slave.get_real([s.vr["p.z"]]) != y_before
 
 
@@ -286,21 +286,22 @@ def test_plant_output_vector_is_in_the_spec_order():
 def test_a_non_finite_input_is_seen_after_every_kind_of_set(cls):
     names = PLANT_INPUTS if cls is Plant else CONTROLLER_INPUTS
     s = _stepped(cls)
+    t = 4 * H  # where _stepped's steps ended: a step must start there
     vrs = [s.vr[n] for n in names]
     good = s.slave.get_real(vrs)
     saved = s.slave._get_fmu_state()
     bad = list(good)
     bad[4] = math.inf
     s.slave.set_real(vrs, bad)  # batched
-    assert s.slave.do_step(0.1, H) is False
+    assert s.slave.do_step(t, H) is False
     assert any(f"input {names[4]} = inf" in m for _, m in s.messages())
     s.slave.set_real(vrs, good)
-    assert s.slave.do_step(0.1, H) is True
+    assert s.slave.do_step(t, H) is True
     s.slave._set([vrs[2]], [NAN], Real)  # per variable
-    assert s.slave.do_step(0.1 + H, H) is False
+    assert s.slave.do_step(t + H, H) is False
     assert any(f"input {names[2]} = nan" in m for _, m in s.messages())
-    s.slave._set_fmu_state(saved)  # a state with finite inputs
-    assert s.slave.do_step(0.1 + H, H) is True
+    s.slave._set_fmu_state(saved)  # a state with finite inputs, at t
+    assert s.slave.do_step(t, H) is True
 
 
 def _bits_of(values):

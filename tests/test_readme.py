@@ -39,6 +39,8 @@ NOT_OURS = {"uavarm_core/_build_id.py": "written into each FMU by build_fmu",
             "_build_id.py": "written into each FMU by build_fmu",
             "Python.h": "CPython's C API", "site.py": "CPython's site module",
             "math.h": "the C standard library's header",
+            "study.toml": "written by uavarm sweep into its results folder",
+            "results/sweep_circle_coordinated/study.toml": "written by uavarm sweep into its results folder",
             "fmi2TypesPlatform.h": "FMI 2.0 standard headers", "fmi2FunctionTypes.h": "FMI 2.0 standard headers",
             "container/container.c": "fmu-manipulation-toolbox's container source"}
 
@@ -129,6 +131,9 @@ def test_the_citation_check_finds_a_missing_file(tmp_path):
 # --no-plots` appended (the last --t-end wins), so it is checked to parse, to name a valid
 # scenario, mode and overrides, and to run, in a fraction of the CI budget.
 RUN_SHORT = ["--t-end", "0.3", "--no-plots"]
+# A `uavarm sweep` line runs its study on the pure core, one worker, just into the circle's
+# measurement window: it is checked to parse, to draw its samples and to write its rows.
+SWEEP_SHORT = ["--t-end", "5.05", "--engine", "core", "--workers", "1", "--no-plots", "--no-progress"]
 
 
 def _fenced(kind: str) -> list[str]:
@@ -160,10 +165,10 @@ def test_readme_python_blocks_run(readme_cwd, index):
 def _sh_commands():
     out = []
     for block in _fenced("sh"):
-        for line in block.splitlines():
+        for line in block.replace("\\\n", " ").splitlines():  # join continued lines
             line = line.split(" #", 1)[0].strip()
             if line.startswith("uavarm "):
-                out.append(line)
+                out.append(" ".join(line.split()))
     return out
 
 
@@ -174,6 +179,8 @@ def test_readme_uavarm_lines_run(readme_cwd, dist, line):
     args = shlex.split(line)[1:]
     if args[0] == "run":
         args += RUN_SHORT + ["--out", str(readme_cwd / "results")]
+    elif args[0] == "sweep":
+        args += SWEEP_SHORT + ["--out", str(readme_cwd / "results" / "sweep")]
     proc = subprocess.run([sys.executable, "-m", "cosim", "--dist", str(dist), *args], capture_output=True,
                           text=True, cwd=readme_cwd, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -851,8 +851,8 @@ class ReferenceGenerator:
 
     def _disturbances(self, t: float) -> list[float]:
         """``[wind (3), force (3)]`` at ``t``."""
-        if self._gust is None and self._force is None:  # most scenarios: nothing to evaluate
-            return [0.0] * 6
+        if self._gust is None and self._force is None and self._steady_wind is None:
+            return [0.0] * 6  # most scenarios: nothing to evaluate
         out = [0.0] * 6
         if self._gust is not None:
             t0, rise, hold, fall, amp = self._gust

@@ -96,8 +96,7 @@ class UAVARMController(boot.CoreSlave):
     def _flat_inputs(self):
         # Built once per input change: the outputs and the step use the same list.
         if self._x is None:
-            inputs = self._inputs
-            self._x = [inputs[name] for name in self._input_names]
+            self._x = list(map(self._inputs.__getitem__, self._input_names))
         return self._x
 
     # -- hooks -------------------------------------------------------------------------------
@@ -128,17 +127,18 @@ class UAVARMController(boot.CoreSlave):
         ctrl = self._controller_now()
         if ctrl is None:
             return self._held(ctrl)
-        when = f"t = {boot.fmt_time(self._t)} s"
         x = self._flat_inputs()
         if not math.isfinite(sum(x)):
             bad = self.non_finite_input()
             if bad is not None:
-                self._warning(f"input {bad} = {self._inputs[bad]!r} at {when}: outputs held at their last valid values")
+                self._warning(f"input {bad} = {self._inputs[bad]!r} at t = {boot.fmt_time(self._t)} s: "
+                              "outputs held at their last valid values")
                 return self._held(ctrl)
         try:
             y = ctrl.output_values(x)
         except Exception as exc:  # ControllerError, or a law that is not available
-            self._warning(f"controller at {when}: {type(exc).__name__}: {exc}; outputs held at their last valid values")
+            self._warning(f"controller at t = {boot.fmt_time(self._t)} s: {type(exc).__name__}: {exc}; "
+                          "outputs held at their last valid values")
             return self._held(ctrl)
         n = self._law_prefix
         self._last_valid = y[:n] if n is not None else [y[k] for k in self._from_law]

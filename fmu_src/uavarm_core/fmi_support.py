@@ -11,15 +11,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 from functools import lru_cache
-from typing import Any, Callable, Mapping, Optional, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Optional, Sequence
 
 import numpy as np
 
-from .controller import ControlOutput, Controller, ControllerParams, Reference
 from .params import PlantParams
 from .paramtools import ParamInfo, iter_params, set_param
-from .plant import initial_outputs
-from .reference import REF_OUTPUT_INFO, REF_OUTPUTS, SCENARIO_BY_ID, ReferenceParams
 from .signals import (
     CONTROLLER_INPUT_SIGNALS,
     CONTROLLER_OUTPUT_SIGNALS,
@@ -29,6 +26,12 @@ from .signals import (
     STATE_NAMES,
     U_NAMES,
 )
+
+# The controller's and the reference's modules are imported by the functions that need them:
+# each FMU loads its own copy of the core at instantiation, and the plant FMU, say, has no use
+# for the control laws (their import is most of a first instantiation's time).
+if TYPE_CHECKING:
+    from .controller import ControlOutput, Controller, Reference
 
 __all__ = [
     "FmuSpec",
@@ -174,6 +177,8 @@ def plant_spec() -> FmuSpec:
 
 def _controller_input_starts() -> dict[str, float]:
     """Start values: the default plant at its initial pose, the EE reference on its EE."""
+    from .plant import initial_outputs
+
     y = initial_outputs(PlantParams())  # on floats: building a PlantModel would trace its kernels
     starts = {name: float(y[name]) for name in STATE_NAMES}
     for name in REF_NAMES:
@@ -193,6 +198,8 @@ def controller_spec() -> FmuSpec:
     the default plant hovering at its initial pose with the reference on the EE, so the
     outputs before any input is set are the hover command.
     """
+    from .controller import ControllerParams
+
     params = _param_specs(ControllerParams())
     starts = _controller_input_starts()
     inputs = [VarSpec(n, "input", "Real", u, d, start=starts[n]) for n, u, d in CONTROLLER_INPUT_SIGNALS]
@@ -211,6 +218,8 @@ def controller_spec() -> FmuSpec:
 @lru_cache(maxsize=None)  # pure; the tables are immutable
 def reference_spec() -> FmuSpec:
     """UAVARMReference: no inputs; EE reference, wind and external force of a scenario."""
+    from .reference import REF_OUTPUT_INFO, REF_OUTPUTS, SCENARIO_BY_ID, ReferenceParams
+
     rp = ReferenceParams()
     params = _param_specs(rp)
     param_names = tuple(p.name for p in params)
@@ -232,6 +241,10 @@ def reference_spec() -> FmuSpec:
 
 def first_non_finite(names: Sequence[str], values: Mapping[str, float]) -> Optional[str]:
     """The first of ``names`` whose value is NaN or infinite, or None."""
+    # Asked at every step: one sum in C settles the common case (a sum of finite values is
+    # finite unless it overflows, and then the loop below finds no culprit either).
+    if math.isfinite(sum(map(values.__getitem__, names))):
+        return None
     for name in names:
         if not math.isfinite(values[name]):
             return name
@@ -240,6 +253,8 @@ def first_non_finite(names: Sequence[str], values: Mapping[str, float]) -> Optio
 
 def reference_from_inputs(values: Mapping[str, float]) -> Reference:
     """The controller's :class:`Reference` from its inputs ``ref.<field>.<component>``."""
+    from .controller import Reference
+
     groups = {f.name: [] for f in fields(Reference)}
     for name in REF_NAMES:
         groups[name.split(".")[1]].append(values[name])

@@ -286,21 +286,22 @@ def test_plant_output_vector_is_in_the_spec_order():
 def test_a_non_finite_input_is_seen_after_every_kind_of_set(cls):
     names = PLANT_INPUTS if cls is Plant else CONTROLLER_INPUTS
     s = _stepped(cls)
+    t = s.slave._t_next  # a step must start where the last one ended
     vrs = [s.vr[n] for n in names]
     good = s.slave.get_real(vrs)
     saved = s.slave._get_fmu_state()
     bad = list(good)
     bad[4] = math.inf
     s.slave.set_real(vrs, bad)  # batched
-    assert s.slave.do_step(0.1, H) is False
+    assert s.slave.do_step(t, H) is False
     assert any(f"input {names[4]} = inf" in m for _, m in s.messages())
     s.slave.set_real(vrs, good)
-    assert s.slave.do_step(0.1, H) is True
+    assert s.slave.do_step(t, H) is True
     s.slave._set([vrs[2]], [NAN], Real)  # per variable
-    assert s.slave.do_step(0.1 + H, H) is False
+    assert s.slave.do_step(t + H, H) is False
     assert any(f"input {names[2]} = nan" in m for _, m in s.messages())
-    s.slave._set_fmu_state(saved)  # a state with finite inputs
-    assert s.slave.do_step(0.1 + H, H) is True
+    s.slave._set_fmu_state(saved)  # a state with finite inputs, before the step from t
+    assert s.slave.do_step(t, H) is True
 
 
 def _bits_of(values):

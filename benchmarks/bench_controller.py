@@ -150,10 +150,10 @@ def bench_fmu() -> None:
 
         def step():
             vals[2] = z0 + 1e-6 * (k[0] % 7)  # a new measurement each call: no cached output
-            k[0] += 1
             fmu.fmi2SetReal(c, ins, len(in_names), vals)
             fmu.fmi2GetReal(c, uvr, len(u_names), u)
-            fmu.fmi2DoStep(c, k[0] * 1e-3, 1e-3, 1)
+            fmu.fmi2DoStep(c, k[0] * 1e-3, 1e-3, 1)  # from the end of the last step
+            k[0] += 1
 
         print("controller FMU through FMPy:")
         row(f"set {len(in_names)} inputs + get u + doStep", step, 1000)

@@ -228,7 +228,7 @@ def bench_controller(dist: Path, table: Table) -> None:
         in_val[z] = z0 + 1e-6 * (k[0] % 7)
         fmu.fmi2SetReal(c, in_vr, n_in, in_val)
         fmu.fmi2GetReal(c, u_vr, n_u, u_val)
-        fmu.fmi2DoStep(c, k[0] * 1e-3, 1e-3, 1)
+        fmu.fmi2DoStep(c, (k[0] - 1) * 1e-3, 1e-3, 1)  # from the end of the last step
 
     table.add(f"controller step: set {n_in} inputs, get `u`, `fmi2DoStep`", best_us(step, repeat=5))
 

@@ -134,8 +134,14 @@ def _core_module(name: str = "fmi_support"):
     """``uavarm_core.<name>`` from this repository's ``fmu_src`` (imported once)."""
     loaded = sys.modules.get("uavarm_core")
     if loaded is None:
+        # Every module of the core at once, while this tree alone provides ``uavarm_core``: the
+        # package has no __init__.py, so a submodule imported later would be looked up on the
+        # namespace path of that moment, which a build's staged copies may have joined, and
+        # two copies of one module (scalar's Traced, say) do not mix.
         sys.path.insert(0, str(FMU_SRC))
         try:
+            for path in sorted(CORE_DIR.glob("*.py")):
+                importlib.import_module(f"uavarm_core.{path.stem}")
             module = importlib.import_module(f"uavarm_core.{name}")
         finally:
             sys.path.remove(str(FMU_SRC))

@@ -134,23 +134,29 @@ def _core_module(name: str = "fmi_support"):
     """``uavarm_core.<name>`` from this repository's ``fmu_src`` (imported once)."""
     loaded = sys.modules.get("uavarm_core")
     if loaded is None:
-        # Every module of the core at once, while this tree alone provides ``uavarm_core``: the
-        # package has no __init__.py, so a submodule imported later would be looked up on the
-        # namespace path of that moment, which a build's staged copies may have joined, and
-        # two copies of one module (scalar's Traced, say) do not mix.
         sys.path.insert(0, str(FMU_SRC))
         try:
-            for path in sorted(CORE_DIR.glob("*.py")):
-                importlib.import_module(f"uavarm_core.{path.stem}")
-            module = importlib.import_module(f"uavarm_core.{name}")
+            _import_whole_core()
         finally:
             sys.path.remove(str(FMU_SRC))
-        return module
-    where = [Path(p).resolve() for p in getattr(loaded, "__path__", [])]
-    if CORE_DIR.resolve() not in where:
-        raise BuildError(f"this process already imported another uavarm_core (from {where}); "
-                         f"build from a process that has not, or from {CORE_DIR}")
+    else:
+        where = [Path(p).resolve() for p in getattr(loaded, "__path__", [])]
+        if CORE_DIR.resolve() not in where:
+            raise BuildError(f"this process already imported another uavarm_core (from {where}); "
+                             f"build from a process that has not, or from {CORE_DIR}")
+        _import_whole_core()
     return importlib.import_module(f"uavarm_core.{name}")
+
+
+def _import_whole_core() -> None:
+    """Every module of the core, before any FMU is staged.
+
+    The package has no ``__init__.py``: a submodule imported later would be looked up on the
+    namespace path of that moment, which a build's staged copies may have joined, and two
+    copies of one module (scalar's ``Traced``, say) do not mix in one trace.
+    """
+    for path in sorted(CORE_DIR.glob("*.py")):
+        importlib.import_module(f"uavarm_core.{path.stem}")
 
 
 def _core_fmi_support():

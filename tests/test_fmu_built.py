@@ -230,6 +230,19 @@ def test_cli_runs_from_any_directory(tmp_path):
     assert validate_fmu(str(tmp_path / "out" / "UAVARMReference.fmu")) == []
 
 
+def test_a_fresh_process_builds_the_plant_then_the_controller(tmp_path):
+    """The order `uavarm build` uses, in a process that imported no core before: the plant's
+    staged copy must not leak into the controller's trace (the core is a namespace package)."""
+    import subprocess
+
+    proc = subprocess.run([sys.executable, "-m", "build_fmu", "--out", str(tmp_path),
+                           "--only", "UAVARMPlant", "UAVARMController"],
+                          cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("UAVARMPlant", "UAVARMController"):
+        assert validate_fmu(str(tmp_path / f"{name}.fmu")) == []
+
+
 def test_finalize_refuses_a_start_that_disagrees_with_the_slave(built):
     from build_fmu.modeldesc import ModelDescriptionError, VarMeta, finalize_model_description
 

@@ -173,6 +173,7 @@ def _core_module(name: str = "fmi_support"):
     return importlib.import_module(f"{CORE_PACKAGE}.{name}")
 
 
+
 def _core_fmi_support():
     return _core_module("fmi_support")
 

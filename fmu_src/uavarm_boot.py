@@ -340,6 +340,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
         self._input_names = spec.names("input")
         self._inputs = {v.name: float(v.start) for v in spec.variables if v.causality == "input"}
         self._non_finite = _UNKNOWN  # cache of non_finite_input(), reset when an input changes
+        self._in_envelope = False  # the inputs passed input_problem's envelope check (same reset)
         self._failure = None      # message once the instance cannot step any more
         self._initialized = False  # True after exit_initialization_mode
         self._phase = "instantiated"  # then "initialization", "step", "terminated"
@@ -426,6 +427,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
         if not (value == old and math.copysign(1.0, value) == math.copysign(1.0, old)):
             self._inputs[name] = value
             self._non_finite = _UNKNOWN
+            self._in_envelope = False
             self._invalidate()
 
     def param_values(self):
@@ -448,12 +450,15 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
         bad = self.non_finite_input()
         if bad is not None:
             return f"input {bad} = {self._inputs[bad]!r} at t = {fmt_time(t)} s: inputs must be finite"
+        if self._non_finite is None and self._in_envelope:
+            return None  # the same inputs as at the last check, which they passed
         inputs = self._inputs
         for name, (bound, unit, what) in self._envelope.items():
             value = inputs[name]
             if abs(value) > bound:
                 return (f"input {name} = {value!r} at t = {fmt_time(t)} s: outside the envelope "
                         f"|{name}| <= {bound:g} {unit} ({what})")
+        self._in_envelope = True
         return None
 
     # -- hooks -------------------------------------------------------------------------------
@@ -653,6 +658,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
                 return
         inputs.update(zip(targets, new))
         self._non_finite = _UNKNOWN
+        self._in_envelope = False
         self._invalidate_after_set()
 
     def _invalidate_after_set(self):
@@ -735,6 +741,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
         self.params = params
         self._inputs = inputs
         self._non_finite = _UNKNOWN
+        self._in_envelope = False
         self._failure = state["failure"]
         self._initialized = bool(state["initialized"])
         self._phase = phase

@@ -29,6 +29,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+
 import uavarm_boot
 
 if getattr(uavarm_boot, "BOOT_API", 0) < 2:
@@ -140,8 +141,7 @@ class UAVARMController(boot.CoreSlave):
     def _flat_inputs(self):
         # Built once per input change: the outputs and the step use the same list.
         if self._x is None:
-            inputs = self._inputs
-            self._x = [inputs[name] for name in self._input_names]
+            self._x = list(map(self._inputs.__getitem__, self._input_names))
         return self._x
 
     # -- hooks -------------------------------------------------------------------------------
@@ -182,7 +182,6 @@ class UAVARMController(boot.CoreSlave):
             self._warning(f"{self.modelName}: no control law to evaluate ({why}); outputs held at "
                           f"{'their last valid values' if self._last_valid else 'the fallback command'}")
             return self._held(ctrl)
-        when = f"t = {boot.fmt_time(self._t)} s"
         problem = self.input_problem(self._t)
         if problem is not None:
             self._warning(f"{problem}; outputs held at their last valid values")
@@ -191,14 +190,14 @@ class UAVARMController(boot.CoreSlave):
             with np.errstate(all="ignore"):
                 y = ctrl.output_values(self._flat_inputs())
         except Exception as exc:  # ControllerError, or a law that is not available
-            self._warning(f"controller at {when}: {type(exc).__name__}: {exc}; outputs held at their last valid values")
+            self._warning(f"controller at t = {boot.fmt_time(self._t)} s: {type(exc).__name__}: {exc}; outputs held at their last valid values")
             return self._held(ctrl)
         n = self._law_prefix
         out = y[:n] if n is not None else [y[k] for k in self._from_law]
         if not math.isfinite(sum(out)):  # one sum: the outputs are finite at every normal step
             bad = next((k for k, v in enumerate(out) if not math.isfinite(v)), None)
             if bad is not None:
-                self._warning(f"controller at {when}: the law gave {self._output_names[bad]} = {out[bad]!r}; "
+                self._warning(f"controller at t = {boot.fmt_time(self._t)} s: the law gave {self._output_names[bad]} = {out[bad]!r}; "
                               "outputs held at their last valid values")
                 return self._held(ctrl)
         self._last_valid = out

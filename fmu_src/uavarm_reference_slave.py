@@ -120,7 +120,9 @@ class UAVARMReference(boot.CoreSlave):
         if abs(on_grid - t_next) <= 4.0 * math.ulp(t_next):
             t_next = on_grid
         y = self._sample(self._gen, t_next)
-        bad = next((n for n, v in zip(self._output_names, y) if not math.isfinite(v)), None)
+        bad = None
+        if not math.isfinite(sum(y)):  # one sum in C for the common case
+            bad = next((n for n, v in zip(self._output_names, y) if not math.isfinite(v)), None)
         if bad is not None:
             self._error(f"step from t = {boot.fmt_time(t)} s by h = {h!r} s refused: the reference is not "
                         f"defined at t = {boot.fmt_time(t_next)} s ({bad} = {y[self._output_names.index(bad)]!r}); "

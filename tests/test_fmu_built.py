@@ -227,6 +227,19 @@ def test_cli_runs_from_any_directory(tmp_path):
     assert validate_fmu(str(tmp_path / "out" / "UAVARMReference.fmu")) == []
 
 
+def test_a_fresh_process_builds_the_plant_then_the_controller(tmp_path):
+    """The order `uavarm build` uses, in a process that imported no core before: the plant's
+    build must leave nothing that the controller's trace picks up (one copy of the core)."""
+    import subprocess
+
+    proc = subprocess.run([sys.executable, "-m", "uavarm.build", "--out", str(tmp_path),
+                           "--only", "UAVARMPlant", "UAVARMController"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("UAVARMPlant", "UAVARMController"):
+        assert validate_fmu(str(tmp_path / f"{name}.fmu")) == []
+
+
 def test_finalize_refuses_a_start_that_disagrees_with_the_slave(built):
     from uavarm.build.modeldesc import ModelDescriptionError, VarMeta, finalize_model_description
 

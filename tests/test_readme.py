@@ -131,6 +131,9 @@ def test_the_citation_check_finds_a_missing_file(tmp_path):
 # --no-plots` appended (the last --t-end wins), so it is checked to parse, to name a valid
 # scenario, mode and overrides, and to run, in a fraction of the CI budget.
 RUN_SHORT = ["--t-end", "0.3", "--no-plots"]
+# A `uavarm sweep` line runs its study on the pure core, one worker, just into the circle's
+# measurement window: it is checked to parse, to draw its samples and to write its rows.
+SWEEP_SHORT = ["--t-end", "5.05", "--engine", "core", "--workers", "1", "--no-plots", "--no-progress"]
 
 
 def _fenced(kind: str) -> list[str]:
@@ -166,7 +169,7 @@ def _sh_commands():
         for line in block.splitlines():
             line = line.split(" #", 1)[0].strip()
             if line.startswith("uavarm "):
-                out.append(line)
+                out.append(" ".join(line.split()))
     return out
 
 
@@ -175,16 +178,10 @@ def test_readme_uavarm_lines_run(readme_cwd, dist, line):
     import shlex
 
     args = shlex.split(line)[1:]
-    if args[0] == "sweep":
-        # A study of dozens of runs: its command line is parsed here, and tests/test_sweep.py
-        # runs the sweep command line on a small study.
-        from uavarm.cosim.cli import build_parser
-
-        parsed = build_parser().parse_args(args)
-        assert parsed.command == "sweep" and parsed.vary
-        return
     if args[0] == "run":
         args += RUN_SHORT + ["--out", str(readme_cwd / "results")]
+    elif args[0] == "sweep":
+        args += SWEEP_SHORT + ["--out", str(readme_cwd / "results" / "sweep")]
     proc = subprocess.run([sys.executable, "-m", "uavarm.cosim", "--dist", str(dist), *args], capture_output=True,
                           text=True, cwd=readme_cwd, timeout=600)
     assert proc.returncode == 0, proc.stdout + proc.stderr

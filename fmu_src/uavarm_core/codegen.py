@@ -2,7 +2,7 @@
 
 How to use it (the API other modules build on)::
 
-    from uavarm_core import codegen, scalar
+    from uavarm.core import codegen, scalar
 
     def law(x, k):                      # plain code on scalars: +, -, *, /, the functions of
         n = scalar.sqrt(x[0] * x[0] + x[1] * x[1])          # uavarm_core.scalar, comparisons

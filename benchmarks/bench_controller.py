@@ -14,22 +14,14 @@ divides the best of each (the machine's load changes between rows and within the
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 import timeit
 from pathlib import Path
 
-import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
-
-from uavarm.core.chain import arm_chain  # noqa: E402
-from uavarm.core.closed_loop import LoopConfig, run_loop  # noqa: E402
-from uavarm.core.controller import Controller, ControllerParams  # noqa: E402
-from uavarm.core.params import ModelParams  # noqa: E402
-from uavarm.core.rotation import euler_to_rot  # noqa: E402
-from uavarm.core.signals import CONTROLLER_INPUT_SIGNALS, U_SIGNALS, names  # noqa: E402
+from uavarm.core.closed_loop import LoopConfig, run_loop
+from uavarm.core.controller import Controller, ControllerParams
+from uavarm.core.signals import CONTROLLER_INPUT_SIGNALS, U_SIGNALS, names
 
 
 def best_us(fn, number: int, repeat: int = 5) -> float:
@@ -53,18 +45,9 @@ def aba_us() -> float:
     """Pinocchio's ``aba`` on the default arm [us], best of 5 x 5000 calls."""
     global _aba_call
     if _aba_call is None:
-        import pinocchio as pin
-        from tests_oracle import oracle
-        pin_config, pinocchio_model = oracle().pin_config, oracle().pinocchio_model
+        from tests_oracle import aba_call
 
-        chain = arm_chain(ModelParams())
-        model = pinocchio_model(chain)
-        data = model.createData()
-        rng = np.random.default_rng(1)
-        R = euler_to_rot(rng.normal(scale=0.3, size=3))
-        q, xi, tau = rng.normal(size=2), rng.normal(size=8), rng.normal(size=8)
-        qp = pin_config(np.zeros(3), R, q)
-        _aba_call = lambda: pin.aba(model, data, qp, xi, tau)  # noqa: E731
+        _aba_call = aba_call()
     return best_us(_aba_call, 5000)
 
 

@@ -24,7 +24,6 @@ import sys
 import tempfile
 import time
 import timeit
-from pathlib import Path
 
 import numpy as np
 
@@ -220,14 +219,9 @@ def aligned_chain(n: int) -> Chain:
 
 def aba_unit(repeat: int) -> float:
     """Microseconds of Pinocchio's ``aba`` on the default arm: the unit of the kernel tables."""
-    chain = arm_chain(ModelParams())
-    model = pinocchio_model(chain, G)
-    data = model.createData()
-    rng = np.random.default_rng(3)
-    R = euler_to_rot(rng.normal(scale=0.3, size=3))
-    qp = np.concatenate([np.zeros(3), pin.Quaternion(R).coeffs(), rng.normal(size=2)])
-    xi, tau = rng.normal(size=8), rng.normal(size=8)
-    return best_us(lambda: pin.aba(model, data, qp, xi, tau), repeat)
+    from tests_oracle import aba_call
+
+    return best_us(aba_call(), repeat)
 
 
 def _busy_plant(chain: Chain, backend: str) -> tuple[PlantModel, list, list]:

@@ -114,21 +114,10 @@ class Table:
 
 def aba_timer():
     """A function timing Pinocchio's ``aba`` on the default arm (us), or None without Pinocchio."""
-    try:
-        import pinocchio as pin
-    except ImportError:
-        return None
-    from tests_oracle import oracle
-    pin_config, pinocchio_model = oracle().pin_config, oracle().pinocchio_model
+    from tests_oracle import aba_call
 
-    chain = arm_chain(ModelParams())
-    model = pinocchio_model(chain)
-    data = model.createData()
-    rng = np.random.default_rng(1)
-    R = euler_to_rot(rng.normal(scale=0.3, size=3))
-    q, xi, tau = rng.normal(size=2), rng.normal(size=8), rng.normal(size=8)
-    qp = pin_config(np.zeros(3), R, q)
-    return lambda: best_us(lambda: pin.aba(model, data, qp, xi, tau), repeat=7, budget_s=0.04)
+    call = aba_call()
+    return None if call is None else (lambda: best_us(call, repeat=7, budget_s=0.04))
 
 
 def accel_us() -> float:

@@ -18,35 +18,20 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import tempfile
 import timeit
 from pathlib import Path
 
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def aba_us() -> float:
     """Microseconds per ``pinocchio.aba`` on the default arm (NaN without Pinocchio)."""
-    try:
-        import pinocchio as pin
-    except ImportError:
-        return float("nan")
-    from tests_oracle import oracle
-    pin_config, pinocchio_model = oracle().pin_config, oracle().pinocchio_model
-    from uavarm.core.chain import arm_chain
-    from uavarm.core.params import ModelParams
-    from uavarm.core.rotation import euler_to_rot
+    from tests_oracle import aba_call
 
-    model = pinocchio_model(arm_chain(ModelParams()))
-    data = model.createData()
-    rng = np.random.default_rng(1)
-    R = euler_to_rot(rng.normal(scale=0.3, size=3))
-    q, xi, tau = rng.normal(size=2), rng.normal(size=8), rng.normal(size=8)
-    qp = pin_config(np.zeros(3), R, q)
-    return min(timeit.repeat(lambda: pin.aba(model, data, qp, xi, tau), number=5000, repeat=5)) / 5000 * 1e6
+    call = aba_call()
+    return float("nan") if call is None else min(timeit.repeat(call, number=5000, repeat=5)) / 5000 * 1e6
 
 
 def _cpu_seconds() -> float:

@@ -52,21 +52,10 @@ def rss_mb() -> float:
 
 def aba_us() -> float:
     """Pinocchio's aba on the default arm [us per call], or NaN without Pinocchio."""
-    try:
-        import pinocchio as pin
-    except ImportError:
-        return float("nan")
-    from tests_oracle import oracle
-    pin_config, pinocchio_model = oracle().pin_config, oracle().pinocchio_model
-    from uavarm.core.chain import arm_chain
-    from uavarm.core.params import ModelParams
+    from tests_oracle import aba_call
 
-    model = pinocchio_model(arm_chain(ModelParams()))
-    data = model.createData()
-    rng = np.random.default_rng(1)
-    qp = pin_config(np.zeros(3), np.eye(3), rng.normal(size=2))
-    xi, tau = rng.normal(size=8), rng.normal(size=8)
-    return min(timeit.repeat(lambda: pin.aba(model, data, qp, xi, tau), number=5000, repeat=5)) / 5000 * 1e6
+    call = aba_call()
+    return float("nan") if call is None else min(timeit.repeat(call, number=5000, repeat=5)) / 5000 * 1e6
 
 
 def _in_aba(us: float, aba: float) -> str:

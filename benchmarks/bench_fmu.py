@@ -25,7 +25,6 @@ row. Prints (asserts nothing):
 from __future__ import annotations
 
 import argparse
-import re
 import sys
 import tempfile
 import time
@@ -35,7 +34,6 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
 
 from uavarm.build.build import build_all  # noqa: E402
 from uavarm.cosim.master import Master  # noqa: E402
@@ -341,15 +339,9 @@ def bench_joints(table: Table) -> None:
 # ---------------------------------------------------------------------------------------------
 
 def update_readme(text: str) -> bool:
-    readme = ROOT / "README.md"
-    body = readme.read_text()
-    new, n = re.subn(r"(<!-- speed:begin -->\n)(?:.*?\n)?(<!-- speed:end -->)",
-                     lambda m: m.group(1) + text + "\n" + m.group(2), body, flags=re.S)
-    if n != 1:
-        print("README.md has no <!-- speed:begin/end --> markers", file=sys.stderr)
-        return False
-    readme.write_text(new)
-    return True
+    from readme_block import write_readme_block
+
+    return write_readme_block("speed", text)
 
 
 def main(argv=None) -> int:

@@ -13,16 +13,11 @@ from __future__ import annotations
 
 import argparse
 import math
-import re
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 import numpy as np
 
-
-ROOT = Path(__file__).resolve().parents[1]
 
 from uavarm.core.closed_loop import (  # noqa: E402
     LoopConfig,
@@ -135,14 +130,10 @@ def main(argv=None) -> int:
     print(text)
     print(f"\n({time.perf_counter() - t0:.0f} s wall on {args.workers} workers)")
     if args.update_readme:
-        readme = ROOT / "README.md"
-        body = readme.read_text()
-        new, n = re.subn(r"(<!-- results:begin -->\n)(?:.*?\n)?(<!-- results:end -->)",
-                         lambda mt: mt.group(1) + text + "\n" + mt.group(2), body, flags=re.S)
-        if n != 1:
-            print("README.md has no <!-- results:begin/end --> markers", file=sys.stderr)
+        from readme_block import write_readme_block
+
+        if not write_readme_block("results", text):
             return 1
-        readme.write_text(new)
     return 0
 
 

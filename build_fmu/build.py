@@ -39,6 +39,7 @@ from typing import Callable, Iterable, Optional, Union
 from .modeldesc import VarMeta, finalize_model_description
 from .native import native_step  # Linux loader for non-Python hosts (build_fmu/native.py)
 from .packaging import (build_slave_fmu, build_stamp, bytecode_resources, generation_tool, patch_fmu,
+                        runtime_pythonfmu,
                         read_model_description_text, source_build_id)
 
 __all__ = [
@@ -298,13 +299,17 @@ def build_one(name: str, out_dir: PathLike = DEFAULT_OUT) -> BuiltFmu:
                      **build_stamp(build_id, core_package=CORE_BUNDLED_NAME, fmu=name, script=script.name,
                                    kit_version=version),
                      **kernel_files}
+            # The bundled pythonfmu, without the imports only building needs (replaces its files).
+            runtime = runtime_pythonfmu(raw)
             slave_module = f"{script.stem}__{build_id}"
             # Bytecode, so that a first instance does not compile the bundled core from source.
             # (The kernels' Python is executed from its text, never imported: no bytecode.)
             modules = {k: v for k, v in extra.items() if k.endswith(".py") and not k.startswith(f"{KERNEL_FOLDER}/")}
             extra.update(bytecode_resources(raw, renames={script.name: f"{slave_module}.py"},
-                                            extra_sources=modules))
+                                            extra_sources={**modules, **runtime}))
             patch_fmu(raw, xml, extra, slave_module=slave_module)
+            if runtime:
+                patch_fmu(raw, xml, runtime, overwrite=True)
             native_step(raw)  # binaries/linux64: libpython loader (build_fmu/native.py)
             target = out_dir / f"{name}.fmu"
             shutil.move(str(raw), str(target))

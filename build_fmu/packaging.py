@@ -29,6 +29,7 @@ __all__ = [
     "generation_tool",
     "patch_fmu",
     "read_model_description_text",
+    "runtime_pythonfmu",
     "source_build_id",
 ]
 
@@ -319,6 +320,73 @@ def build_stamp(build_id: str, core_package: str = "uavarm_core", **extra: Any) 
         "uavarm_build.json": (json.dumps(meta, indent=2, sort_keys=True) + "\n").encode("utf-8"),
         f"{core_package}/_build_id.py": f'"""Written by uavarm.build.packaging."""\nBUILD_ID = {build_id!r}\n'.encode("utf-8"),
     }
+
+
+# What an FMU's slave imports of the pythonfmu bundled beside it but never uses: the FMU
+# builder (argparse, logging, xml.dom and the writer) and xml.etree (the modelDescription
+# writer). Together about half of a first instantiation. Each is an exact line of pythonfmu's
+# sources and what replaces it; the names stay, imported on first use.
+_LAZY_BUILDER = '''
+
+def __getattr__(name):
+    # Written by uavarm.build.packaging: an FMU's slave never builds FMUs, so the builder is
+    # imported only when it is asked for (PEP 562).
+    if name == "FmuBuilder":
+        from .builder import FmuBuilder
+        return FmuBuilder
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+'''
+_LAZY_XML = '''
+# Written by uavarm.build.packaging: xml.etree is imported when XML is first written (at
+# build time); an FMU's slave never writes any.
+def Element(*args, **kwargs):
+    from xml.etree.ElementTree import Element as _Element
+    return _Element(*args, **kwargs)
+
+
+def SubElement(*args, **kwargs):
+    from xml.etree.ElementTree import SubElement as _SubElement
+    return _SubElement(*args, **kwargs)
+
+'''
+_XML_IMPORT = "from xml.etree.ElementTree import Element, SubElement"
+_RUNTIME_REWRITES = {
+    "pythonfmu/__init__.py": ("from .builder import FmuBuilder", None, _LAZY_BUILDER),
+    "pythonfmu/fmi2slave.py": (_XML_IMPORT, _LAZY_XML, None),
+    "pythonfmu/variables.py": (_XML_IMPORT, _LAZY_XML, None),
+}
+
+
+def runtime_pythonfmu(fmu_path: PathLike) -> dict[str, bytes]:
+    """The files of the pythonfmu bundled in ``fmu_path`` that import, at run time, what only
+    building needs, rewritten to import it on first use.
+
+    pythonfmu bundles its whole package in every FMU: its ``__init__`` imports the FMU builder,
+    and its slave and variable classes import ``xml.etree`` to write a modelDescription. The
+    rewrite replaces exactly those import lines and keeps every other line and every name
+    (``pythonfmu.FmuBuilder`` and ``fmi2slave.Element`` still work). A file whose import line
+    is not found exactly once (another pythonfmu version) is left as it is.
+
+    Returns
+    -------
+    dict of str to bytes
+        ``{path relative to resources/: new text}`` for :func:`patch_fmu` (with
+        ``overwrite=True``); empty when nothing was rewritten.
+    """
+    out = {}
+    with zipfile.ZipFile(fmu_path) as zf:
+        names = set(zf.namelist())
+        for rel, (line, in_place, appended) in _RUNTIME_REWRITES.items():
+            if f"resources/{rel}" not in names:
+                continue
+            lines = zf.read(f"resources/{rel}").decode("utf-8").splitlines()
+            at = [k for k, text in enumerate(lines) if text.strip() == line]
+            if len(at) != 1:
+                continue
+            lines[at[0]:at[0] + 1] = [] if in_place is None else in_place.strip("\n").splitlines()
+            text = "\n".join(lines).rstrip("\n") + "\n" + (appended or "")
+            out[rel] = text.encode("utf-8")
+    return out
 
 
 def bytecode_resources(fmu_path: PathLike, renames: Optional[Mapping[str, str]] = None,

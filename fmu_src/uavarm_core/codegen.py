@@ -53,7 +53,6 @@ import linecache
 import math
 import os
 import re
-import shutil
 import struct
 import sys
 from dataclasses import dataclass, field
@@ -664,6 +663,8 @@ def backend_choice() -> str:
 
 def find_compiler():
     """The C compiler command (``$CC``, else ``cc``, ``gcc`` or ``clang`` on the path), or None."""
+    import shutil  # here, not at the top: shutil (with bz2, lzma) is a few ms of an FMU's first import
+
     cc = os.environ.get("CC")
     if cc:
         return cc.split()
@@ -978,6 +979,8 @@ def write_bundle(folder, name: str, sources, compile: bool = True) -> dict:
             cached = cache_dir() / f"{name}-{manifest['c_hash']}{_so_suffix()}"
             if not cached.is_file():
                 compile_shared(c_text, cached)
+            import shutil
+
             shutil.copyfile(cached, folder / f"{name}{_so_suffix()}")
             files.append(f"{name}{_so_suffix()}")
             compiled = True

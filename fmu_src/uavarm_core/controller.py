@@ -52,6 +52,8 @@ class ControllerError(ValueError):
 
 @dataclass
 class CoordinatedGains:
+    """Gains and filters of the coordinated law."""
+
     pos_kp: float = param(48.0, "1/s2", "CoM position loop stiffness")
     pos_kd: float = param(12.0, "1/s", "CoM position loop damping")
     pos_ki: float = param(64.0, "1/s3", "integral gain on the EE position error")
@@ -73,6 +75,8 @@ class CoordinatedGains:
 
 @dataclass
 class DecoupledGains:
+    """Gains and filters of the decoupled baseline (geometric UAV loop plus joint PD)."""
+
     kx: float = param(16.0, "1/s2", "UAV position stiffness (geometric SE(3) controller)")
     kv: float = param(8.0, "1/s", "UAV velocity damping")
     ki: float = param(4.0, "1/s3", "UAV position integral gain")
@@ -86,6 +90,8 @@ class DecoupledGains:
 
 @dataclass
 class ControllerLimits:
+    """What the controller refuses."""
+
     euler_margin: float = param(math.radians(5.0), "rad",
                                 "refuse EE references whose pitch is this close to +-90 deg")
 
@@ -145,6 +151,8 @@ class Reference:
 
 @dataclass
 class ControlOutput:
+    """One evaluation of the law: the command and its diagnostics."""
+
     u: np.ndarray        # (4 + n,) [f, tau_x, tau_y, tau_z, tau_q...]
     V: float             # the paper's Lyapunov function (eq. 43)
     err_pos: float       # [m]

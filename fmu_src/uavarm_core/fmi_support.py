@@ -15,7 +15,6 @@ from typing import TYPE_CHECKING, Any, Callable, Mapping, Optional, Sequence
 
 import numpy as np
 
-from .params import PlantParams
 from .paramtools import ParamInfo, iter_params, set_param
 from .signals import (
     CONTROLLER_INPUT_SIGNALS,
@@ -27,9 +26,10 @@ from .signals import (
     U_NAMES,
 )
 
-# The controller's and the reference's modules are imported by the functions that need them:
-# each FMU loads its own copy of the core at instantiation, and the plant FMU, say, has no use
-# for the control laws (their import is most of a first instantiation's time).
+# The plant's, the controller's and the reference's modules are imported by the functions that
+# need them: each FMU loads its own copy of the core at instantiation, and the plant FMU, say,
+# has no use for the control laws, the reference FMU none for the plant's parameters (their
+# import is most of a first instantiation's time).
 if TYPE_CHECKING:
     from .controller import ControlOutput, Controller, Reference
 
@@ -161,6 +161,8 @@ def plant_spec() -> FmuSpec:
     lets the UAV fall. Outputs depend on the state only (no direct feedthrough); their initial
     values on the parameters only.
     """
+    from .params import PlantParams
+
     params = _param_specs(PlantParams())
     param_names = tuple(p.name for p in params)
     inputs = [VarSpec(n, "input", "Real", u, d, start=0.0) for n, u, d in PLANT_INPUT_SIGNALS]
@@ -177,6 +179,7 @@ def plant_spec() -> FmuSpec:
 
 def _controller_input_starts() -> dict[str, float]:
     """Start values: the default plant at its initial pose, the EE reference on its EE."""
+    from .params import PlantParams
     from .plant import initial_outputs
 
     y = initial_outputs(PlantParams())  # on floats: building a PlantModel would trace its kernels

@@ -6,18 +6,13 @@ the README's parameter table are generated from these classes (docs/model.md, "P
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, make_dataclass
+from dataclasses import dataclass
 
-from .paramtools import ParameterError, group, iter_params, param
+from .paramtools import ParameterError, group, iter_params, param, vector
 
 
 def _vec(name: str, keys: tuple[str, ...], defaults: tuple[float, ...], unit: str, what: str):
-    """A small dataclass of scalar components, e.g. ``x, y, z`` of one vector parameter."""
-    fields = [
-        (k, float, param(float(d), unit, f"{what}, {k} component" if len(keys) > 1 else what))
-        for k, d in zip(keys, defaults)
-    ]
-    return make_dataclass(name, fields)
+    return vector(name, keys, defaults, unit, what, __name__)
 
 
 XYZ = ("x", "y", "z")
@@ -39,12 +34,16 @@ InitOmega = _vec("InitOmega", XYZ, (0.0, 0.0, 0.0), "rad/s", "initial body angul
 
 @dataclass
 class BodyParams:
+    """The UAV body: mass and principal inertia."""
+
     m: float = param(1.5, "kg", "UAV body mass")
     I: BodyInertia = group(BodyInertia)
 
 
 @dataclass
 class ArmParams:
+    """The 2-link arm: joint 1 offset, link lengths, centres of mass, masses and inertias, joint friction and torque limit."""
+
     d0: float = param(0.05, "m", "joint 1 below the body CoM along -z_B")
     l1: float = param(0.15, "m", "link 1 length")
     c1: float = param(0.075, "m", "link 1 CoM distance from joint 1")
@@ -60,17 +59,23 @@ class ArmParams:
 
 @dataclass
 class PayloadParams:
+    """A point-mass payload at the tool point."""
+
     m: float = param(0.0, "kg", "point-mass payload at the tool point")
 
 
 @dataclass
 class DragParams:
+    """Linear and rotational body drag."""
+
     lin: LinDrag = group(LinDrag)
     rot: RotDrag = group(RotDrag)
 
 
 @dataclass
 class RotorParams:
+    """The four rotors: arm length, drag-torque ratio, thrust limit, motor lag."""
+
     L: float = param(0.215, "m", "rotor arm length (X layout)")
     kappa: float = param(0.016, "m", "rotor drag-torque to thrust ratio")
     f_max: float = param(10.0, "N", "maximum thrust of one rotor")
@@ -79,11 +84,15 @@ class RotorParams:
 
 @dataclass
 class SolverParams:
+    """The plant's internal integration."""
+
     h_max: float = param(1e-3, "s", "largest internal integration step")
 
 
 @dataclass
 class InitParams:
+    """The initial state: body pose and velocity, joint angles and rates."""
+
     p: InitP = group(InitP)
     euler: InitEuler = group(InitEuler)
     v: InitV = group(InitV)

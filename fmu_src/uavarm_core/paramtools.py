@@ -37,6 +37,32 @@ def group(factory: Any) -> Any:
     return field(default_factory=factory)
 
 
+def vector(name: str, keys: tuple[str, ...], defaults: tuple[float, ...], unit: str, what: str,
+           module: str) -> type:
+    """A small parameter dataclass of scalar components, e.g. ``x, y, z`` of one vector.
+
+    Parameters
+    ----------
+    name : str
+        The class name.
+    keys, defaults : tuple
+        The component names and their default values.
+    unit, what : str
+        The unit and the description of every component (``"<what>, <key> component"`` when
+        there is more than one).
+    module : str
+        The defining module's ``__name__``: the class is given that module path so that
+        parameter trees can be pickled (a sweep sends them to worker processes).
+    """
+    fields = [(k, float, param(float(d), unit, f"{what}, {k} component" if len(keys) > 1 else what))
+              for k, d in zip(keys, defaults)]
+    # A docstring of its own: otherwise the dataclass builds one from its signature.
+    cls = dataclasses.make_dataclass(name, fields, namespace={"__doc__": f"{what} ({', '.join(keys)})."})
+    cls.__module__ = module
+    cls.__qualname__ = name
+    return cls
+
+
 @dataclass(frozen=True)
 class ParamInfo:
     """One flattened parameter: dotted name, value, unit, description and Python type."""

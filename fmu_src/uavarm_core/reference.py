@@ -22,16 +22,15 @@ Design choices (written down here and in docs/model.md, "Scenarios"):
 from __future__ import annotations
 
 import bisect
-import csv
 import io
 import math
 import os
-from dataclasses import dataclass, make_dataclass
+from dataclasses import dataclass
 from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
 
-from .paramtools import ParameterError, group, iter_params, param
+from .paramtools import ParameterError, group, iter_params, param, vector
 from .rotation import euler_to_rot
 
 # Refuse references whose EE pitch comes closer than this to +-90 deg, where ZYX Euler angles
@@ -54,16 +53,7 @@ EXAMPLE_WAYPOINTS_RELATIVE = "uavarm_core/data/waypoints_example.csv"
 # --------------------------------------------------------------------------------------------
 
 def _vec(name: str, keys: Sequence[str], defaults: Sequence[float], unit: str, what: str):
-    """A small dataclass of scalar components (``x, y, z``) with per-component descriptions."""
-    cls = make_dataclass(
-        name,
-        [(k, float, param(float(d), unit, f"{what}, {k} component"))
-         for k, d in zip(keys, defaults)],
-    )
-    # Give the class a real module path so parameter trees can be pickled (multiprocessing).
-    cls.__module__ = __name__
-    cls.__qualname__ = name
-    return cls
+    return vector(name, tuple(keys), tuple(defaults), unit, what, __name__)
 
 
 _XYZ = ("x", "y", "z")
@@ -86,12 +76,16 @@ SteadyWind = _vec("SteadyWind", _XYZ, (0.0, 0.0, 0.0), "m/s",
 
 @dataclass
 class HoverParams:
+    """Hover: hold one EE pose."""
+
     p: HoverPoint = group(HoverPoint)
     psi: float = param(0.0, "rad", "hover EE yaw")
 
 
 @dataclass
 class StepParams:
+    """Step: a quintic step of the EE position and yaw."""
+
     p0: StepStart = group(StepStart)
     dx: float = param(0.5, "m", "step of the EE position along x of W")
     dy: float = param(0.0, "m", "step of the EE position along y of W")
@@ -103,6 +97,8 @@ class StepParams:
 
 @dataclass
 class CircleParams:
+    """Circle: the EE on a horizontal circle, its angular rate ramped up from rest."""
+
     radius: float = param(0.3, "m", "circle radius")
     rate: float = param(0.3 * math.pi, "rad/s", "full angular rate (positive = counter-clockwise)")
     center: CircleCenter = group(CircleCenter)
@@ -111,6 +107,8 @@ class CircleParams:
 
 @dataclass
 class HelixParams:
+    """Helix: the EE on a climbing helix, its angular rate and climb ramped up from rest."""
+
     radius: float = param(1.0, "m", "helix radius")
     climb: float = param(0.1, "m/s", "full climb rate along z of W")
     rate: float = param(2.0 * math.pi / 10.0, "rad/s",
@@ -134,6 +132,8 @@ class WristParams:
 
 @dataclass
 class GustParams:
+    """The tower scenario's gust."""
+
     speed: float = param(3.0, "m/s", "tower gust peak wind speed")
     dir: GustDirection = group(GustDirection)
     delay: float = param(1.0, "s", "gust start after the EE reaches the bulb")
@@ -179,6 +179,8 @@ class TowerParams:
 
 @dataclass
 class WaypointParams:
+    """Waypoints: an EE path read from a CSV file."""
+
     file: str = param("", "1", "CSV file of waypoints (t,x,y,z,phi,theta,psi) for scenario 6")
 
 
@@ -539,6 +541,8 @@ def parse_waypoints(text: str, path: str = "<string>") -> Waypoints:
         value, a time not greater than the previous one, fewer than two rows, or a pitch within
         :data:`PITCH_MARGIN` of +-90 deg.
     """
+    import csv  # here: only the waypoint scenario reads a file
+
     header: Optional[list[str]] = None
     header_line = 0
     times: list[float] = []

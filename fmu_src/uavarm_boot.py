@@ -37,11 +37,13 @@ fmi2Discard, other refusals fmi2OK, with the same messages.
   results are checked for finiteness instead, and a host's stderr stays clean.
 """
 import copy
+import ctypes
 import importlib
 import importlib.machinery
 import importlib.util
 import json
 import math
+import os
 import sys
 import zlib
 from pathlib import Path
@@ -245,6 +247,58 @@ def fmt_time(t):
 
 
 # ---------------------------------------------------------------------------------------------
+# The fast path: the loader serves the ordinary step without entering Python
+# ---------------------------------------------------------------------------------------------
+
+# Layout of the loader's FastBlock (build_fmu/native/uavarm_loader.c, "The fast path").
+FAST_MAGIC = 0x55464153
+FAST_VERSION = 1
+_I32, _F64, _PTR = ctypes.c_int32, ctypes.c_double, ctypes.c_void_p
+
+
+class FastBlock(ctypes.Structure):
+    """What a slave shares with the kit's loader so that the loader serves fmi2SetReal of the
+    inputs, fmi2GetReal of the outputs and fmi2DoStep by calling the slave's C kernel itself.
+    The fields are documented with the C struct; every pointer is to memory the slave keeps."""
+
+    _fields_ = [("magic", ctypes.c_uint32), ("version", ctypes.c_uint32),
+                ("engaged", _I32), ("served", _I32), ("n_vr", _I32), ("n_in", _I32),
+                ("n_state", _I32), ("n_y", _I32), ("next_at", _I32), ("quat", _I32), ("theta", _I32),
+                ("y_valid", _I32), ("y_last_valid", _I32), ("pad", _I32),
+                ("in_at", _PTR), ("y_at", _PTR), ("y_from", _PTR), ("bound", _PTR),
+                ("k_in", _PTR), ("k_chain", _PTR), ("k_gains", _PTR), ("res", _PTR), ("y_last", _PTR),
+                ("kernel", _PTR), ("theta_max", _F64), ("dt", _F64), ("t_next", _F64), ("time_tol", _F64)]
+
+
+_LOADERS = {}  # loader path -> its uavarm_fast_attach, or None (not the kit's loader)
+
+
+def fast_attach_function(resources, model_identifier):
+    """The ``uavarm_fast_attach`` of the kit's loader that runs this instance, or None.
+
+    The loader is ``binaries/linux64/<model identifier>.so`` beside the instance's
+    ``resources`` folder, already loaded by the host (``ctypes`` gets the same library).
+    There is none in a slave run from its sources, without the loader (``UAVARM_NATIVE_LOADER=0``
+    at build time, or not on Linux), or with ``UAVARM_FAST_PATH=0`` in the environment.
+    """
+    if os.environ.get("UAVARM_FAST_PATH", "1") == "0" or not resources or not sys.platform.startswith("linux"):
+        return None
+    path = Path(resources).parent / "binaries" / "linux64" / f"{model_identifier}.so"
+    key = str(path)
+    if key not in _LOADERS:
+        attach = None
+        if path.is_file():
+            try:
+                attach = ctypes.CDLL(key).uavarm_fast_attach
+                attach.restype = ctypes.c_int
+                attach.argtypes = [ctypes.c_void_p]
+            except (OSError, AttributeError):  # not the kit's loader (pythonfmu's own binary)
+                attach = None
+        _LOADERS[key] = attach
+    return _LOADERS[key]
+
+
+# ---------------------------------------------------------------------------------------------
 # The base class of the three slaves
 # ---------------------------------------------------------------------------------------------
 
@@ -317,6 +371,8 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
 
     # The build of the slave's FMU (resources/uavarm_build.json), in its FMU states.
     build_id = "source"
+    # Whether the slave implements _fast_fill / _fast_pull (the loader may serve its steps).
+    FAST_PATH = False
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -346,6 +402,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
         self._phase = "instantiated"  # then "initialization", "step", "terminated"
         self._t0 = 0.0
         self._t_next = None       # where the next step must start (the end of the last one)
+        self._fast = None         # the FastBlock the loader serves from, once attached
         # {input name: (largest |value|, unit, what)}: the physical envelope of the inputs.
         self._envelope = {}
         self._output_names = spec.names("output")
@@ -461,6 +518,55 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
         self._in_envelope = True
         return None
 
+    # -- the fast path (FastBlock) -----------------------------------------------------------
+
+    def _take_back(self):
+        """At the start of every call that reaches Python: the loader stops serving, and what
+        it changed (inputs, state, time, outputs) comes back into the slave."""
+        block = self._fast
+        if block is None:
+            return
+        block.engaged = 0
+        if block.served:
+            block.served = 0
+            try:
+                self._fast_pull(block)
+            except Exception as exc:  # the slave's view could not be rebuilt: stop serving
+                self._fast = None
+                self._internal("taking back the fast path", exc)
+
+    def _engage(self):
+        """Let the loader serve the next plain calls, if the slave can be served (after a step
+        or an initialization that succeeded, or a restored state)."""
+        if not self.FAST_PATH or self._phase != "step" or self._failure is not None:
+            return
+        try:
+            block = self._fast
+            if block is None:
+                attach = fast_attach_function(self.resources, type(self).__name__)
+                if attach is None:
+                    self.FAST_PATH = False  # for this instance: no loader to serve it
+                    return
+                block = FastBlock(magic=FAST_MAGIC, version=FAST_VERSION)
+                if not self._fast_fill(block) or not attach(ctypes.addressof(block)):
+                    return
+                self._fast = block
+            elif not self._fast_fill(block):
+                return
+            block.served = 0
+            block.engaged = 1
+        except Exception as exc:  # never in the way of the slow path
+            self._internal("engaging the fast path", exc)
+
+    def _fast_fill(self, block):
+        """Fill ``block`` from the slave's current inputs, state and time; False if this state
+        cannot be served (the slave then answers every call itself). Subclasses that have a
+        C kernel implement it, with :meth:`_fast_pull`."""
+        return False
+
+    def _fast_pull(self, block):
+        """Take the inputs, state, time and last outputs the loader wrote into ``block``."""
+
     # -- hooks -------------------------------------------------------------------------------
 
     def _initialize(self):
@@ -493,6 +599,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
     # -- FMI ---------------------------------------------------------------------------------
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        self._take_back()
         try:
             if self._phase != "instantiated":
                 self._error(f"setupExperiment in the {self._phase} phase: it must come before "
@@ -509,6 +616,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
             self._internal("setup_experiment", exc)
 
     def enter_initialization_mode(self):
+        self._take_back()
         if self._phase != "instantiated":
             self._error(f"enterInitializationMode in the {self._phase} phase: it is allowed once, after "
                         "instantiation (or fmi2Reset)")
@@ -518,6 +626,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
     def exit_initialization_mode(self):
         # A problem is logged with fmi2Error (the loader returns it as the status) and marks the
         # instance failed: every later do_step is refused with the same message.
+        self._take_back()
         if self._phase != "initialization":
             self._error(f"exitInitializationMode in the {self._phase} phase: call enterInitializationMode first")
             return
@@ -527,6 +636,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
             self._t_next = self._t0
             with np.errstate(all="ignore"):
                 self._initialize()
+            self._engage()
         except ValueError as exc:  # ParameterError, WaypointError, ControllerError
             self._fail(f"{self.modelName}: {exc}; the instance cannot step (fix the parameter and instantiate again)")
         except Exception as exc:
@@ -534,6 +644,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
             self._failure = f"{self.modelName}: initialization failed ({type(exc).__name__}: {exc})"
 
     def do_step(self, current_time, step_size):
+        self._take_back()
         try:
             when = f"step from t = {fmt_time(current_time)} s by h = {step_size!r} s refused"
             if self._failure is not None:
@@ -561,12 +672,14 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
                 done = bool(self._step(float(current_time), float(step_size)))
             if done:
                 self._t_next = float(current_time) + float(step_size)
+                self._engage()
             return done
         except Exception as exc:
             self._internal(f"do_step(t = {fmt_time(current_time)} s, h = {step_size!r} s)", exc)
             return False
 
     def terminate(self):
+        self._take_back()
         if self._phase not in ("step", "initialization"):
             self._error(f"terminate in the {self._phase} phase: nothing to terminate")
             return
@@ -577,6 +690,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
     # the others.
 
     def _get(self, vrs, kind, convert, fallback):
+        self._take_back()
         values = []
         for vr in vrs:
             try:
@@ -590,6 +704,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
         return values
 
     def _set(self, vrs, values, kind):
+        self._take_back()
         for vr, value in zip(vrs, values):
             try:
                 var = self.vars[vr]
@@ -600,6 +715,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
                 self._internal(f"set {kind.__name__} vr={vr} to {value!r}", exc)
 
     def get_real(self, vrs):
+        self._take_back()
         try:
             key = tuple(vrs)
             positions = self._get_plans.get(key)
@@ -624,10 +740,12 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
         return self._get(vrs, String, str, "")
 
     def get_boolean(self, vrs):
+        self._take_back()
         self._error(f"{self.modelName} has no Boolean variables (value references {list(vrs)})")
         return [False for _ in vrs]
 
     def set_real(self, vrs, values):
+        self._take_back()
         try:
             key = tuple(vrs)
             targets = self._set_plans.get(key)
@@ -674,6 +792,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
         self._set(vrs, values, String)
 
     def set_boolean(self, vrs, values):
+        self._take_back()
         self._error(f"{self.modelName} has no Boolean variables (value references {list(vrs)})")
 
     # -- FMU state ---------------------------------------------------------------------------
@@ -682,6 +801,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
     # of another instance of the same FMU build is accepted and makes this instance its clone.
 
     def _get_fmu_state(self):
+        self._take_back()
         try:
             return plain({
                 "format": STATE_FORMAT,
@@ -716,6 +836,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
         return None
 
     def _set_fmu_state(self, state):
+        self._take_back()
         try:
             problem = self._state_problem(state)
             if problem is not None:
@@ -728,6 +849,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
                 self._apply_state(backup)
                 self._error(f"{self.modelName}: setFMUstate refused: the state does not fit this FMU "
                             f"({type(exc).__name__}: {exc}); the instance is unchanged")
+            self._engage()
         except Exception as exc:
             self._internal("setFMUstate", exc)
             self._failure = f"{self.modelName}: the last setFMUstate failed ({type(exc).__name__}: {exc})"

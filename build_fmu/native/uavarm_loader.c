@@ -27,7 +27,9 @@
  *   4. gives the host the status the slave means: each call returns the worst of pythonfmu's
  *      status and the statuses the slave logged during it (pythonfmu itself can return only
  *      fmi2OK, fmi2Discard and fmi2Fatal; see "Instances" below), and checks what Python cannot
- *      see: the GUID, the resources folder, FMU state handles and serialized states.
+ *      see: the GUID, the resources folder, FMU state handles and serialized states;
+ *   5. serves a slave's ordinary step without Python when the slave hands it a fast block
+ *      (see "The fast path" below): the controller's set inputs / get outputs / doStep.
  *
  * A failure is reported through the host's fmi2CallbackLogger at fmi2Instantiate (and on
  * stderr). UAVARM_NATIVE_TRACE=1 prints each forwarded call on stderr.
@@ -43,6 +45,8 @@
 
 #include <dlfcn.h>
 #include <limits.h>
+#include <math.h>
+#include <stdint.h>
 #include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -486,9 +490,11 @@ typedef struct {
     size_t n_categories;               /* 0: every category */
     char categories[MAX_CATEGORIES][64];
     char name[256];
+    struct FastBlock *fast;            /* the slave's fast block (see "The fast path"), or NULL */
 } Instance;
 
 static __thread int call_worst; /* worst status logged during the current forwarded call */
+static __thread void *current_call; /* the Instance of the current call (uavarm_fast_attach) */
 
 static int raise_worst(fmi2Status s) {
     if ((int)s > call_worst && s <= fmi2Fatal)
@@ -572,6 +578,7 @@ static Instance *instance_of(fmi2Component c, const char *function) {
         return NULL;
     }
     call_worst = fmi2OK;
+    current_call = inst;
     return inst;
 }
 
@@ -720,6 +727,155 @@ static int check_serialized(const fmi2Byte *bytes, size_t n, char *why, size_t s
     return 1;
 }
 
+/* ---- The fast path ---------------------------------------------------------------------------
+ *
+ * A slave whose step is one generated C kernel (the controller: its law, uavarm_core.control_law)
+ * can have its ordinary step served here, without entering Python: fmi2SetReal of its inputs,
+ * fmi2GetReal of its outputs and fmi2DoStep. The slave (uavarm_boot.FastPath) allocates a
+ * FastBlock and everything it points to, fills it from its own state and registers it with
+ * uavarm_fast_attach, called from Python during a call the loader forwarded (so the loader
+ * knows the instance). While ``engaged`` is 1 the loader owns the inputs, the kernel's state and
+ * the time in the block; it sets ``served`` when it changed them, and the slave reads them back
+ * (and sets ``engaged`` to 0) at the start of every call that reaches Python.
+ *
+ * The loader serves a call only when it is the plain case, and otherwise forwards it unchanged
+ * to Python, which then answers exactly as without the fast path (messages, held outputs,
+ * refusals):
+ *   - fmi2SetReal: every value reference is an input of the block (the values are stored as
+ *     they come, NaN included: Python, too, refuses them only when they are used);
+ *   - fmi2GetReal: every value reference is an output of the block, and the outputs are known
+ *     or the kernel can compute them: every input finite and within the slave's envelope, a
+ *     unit attitude quaternion (0.5 < |q| < 1.5), |ref.euler.theta| <= theta_max, and every
+ *     output finite;
+ *   - fmi2DoStep: a positive finite step of exactly the size the gains are bound for, starting
+ *     at the end of the last step (within time_tol relative to max(1 s, |t|)), and outputs
+ *     computable as for fmi2GetReal. The kernel's advanced state becomes the state.
+ * The kernel is the one Python calls, with the same buffers, so both paths give the same bits.
+ */
+#define FAST_MAGIC 0x55464153u /* "UFAS" */
+#define FAST_VERSION 1
+
+typedef void (*fast_kernel)(const double *restrict x, const double *restrict chain, const double *restrict gains,
+                            double *restrict out);
+
+/* Layout shared with uavarm_boot.FastBlock (ctypes): change both, and FAST_VERSION. */
+typedef struct FastBlock {
+    uint32_t magic, version;
+    int32_t engaged;        /* written by the slave: 1 = the loader serves the plain calls */
+    int32_t served;         /* written by the loader: it changed inputs, state, time or outputs */
+    int32_t n_vr;           /* length of in_at and y_at (largest value reference + 1) */
+    int32_t n_in;           /* inputs: k_in[0 .. n_in) */
+    int32_t n_state;        /* the kernel's state: k_in[n_in .. n_in + n_state) */
+    int32_t n_y;            /* outputs served */
+    int32_t next_at;        /* where the advanced state starts in res */
+    int32_t quat;           /* index of quat.w in the inputs (w, x, y, z follow) */
+    int32_t theta;          /* index of ref.euler.theta in the inputs */
+    int32_t y_valid;        /* res and y_last are the kernel's result for the inputs and state */
+    int32_t y_last_valid;   /* y_last holds the last outputs computed here */
+    int32_t pad;
+    const int32_t *in_at;   /* [n_vr]: value reference -> input index, or -1 */
+    const int32_t *y_at;    /* [n_vr]: value reference -> output index, or -1 */
+    const int32_t *y_from;  /* [n_y]: output k is res[y_from[k]] */
+    const double *bound;    /* [n_in]: |input| <= bound (inf: finite is enough) */
+    double *k_in;           /* [n_in + n_state]: the kernel's first argument */
+    const double *k_chain;  /* the kernel's constants */
+    const double *k_gains;
+    double *res;            /* the kernel's outputs */
+    double *y_last;         /* [n_y] */
+    void *kernel;           /* fast_kernel */
+    double theta_max;       /* rad */
+    double dt;              /* s: the step the gains are for */
+    double t_next;          /* s: where the next step must start */
+    double time_tol;        /* relative */
+} FastBlock;
+
+/* Register (or with NULL drop) the fast block of the instance whose call is being forwarded.
+ * Returns 1 if registered, 0 if refused (no such call, or a block of another layout). */
+EXPORT int uavarm_fast_attach(void *block) {
+    Instance *inst = current_call;
+    if (!inst || inst->magic != INSTANCE_MAGIC)
+        return 0;
+    FastBlock *b = block;
+    if (b && (b->magic != FAST_MAGIC || b->version != FAST_VERSION || !b->kernel || b->n_in <= 0 ||
+              b->n_state < 0 || b->n_y <= 0 || b->n_vr <= 0))
+        b = NULL;
+    inst->fast = b;
+    trace("fast block %s", b ? "attached" : "detached");
+    return b != NULL;
+}
+
+static inline FastBlock *fast_of(Instance *inst) {
+    FastBlock *b = inst->fast;
+    return b && b->engaged ? b : NULL;
+}
+
+/* The outputs for the current inputs and state; 0 if Python must decide (nothing changed). */
+static int fast_outputs(FastBlock *b) {
+    if (b->y_valid)
+        return 1;
+    const double *x = b->k_in;
+    for (int32_t i = 0; i < b->n_in; i++)
+        if (!isfinite(x[i]) || fabs(x[i]) > b->bound[i])
+            return 0;
+    const double *q = x + b->quat;
+    double qn = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
+    if (!(qn > 0.5 && qn < 1.5) || fabs(x[b->theta]) > b->theta_max)
+        return 0;
+    ((fast_kernel)b->kernel)(b->k_in, b->k_chain, b->k_gains, b->res);
+    double sum = 0.0;
+    for (int32_t k = 0; k < b->n_y; k++)
+        sum += b->res[b->y_from[k]];
+    if (!isfinite(sum))
+        return 0;
+    for (int32_t k = 0; k < b->n_y; k++)
+        b->y_last[k] = b->res[b->y_from[k]];
+    b->y_valid = 1;
+    b->y_last_valid = 1;
+    b->served = 1;
+    return 1;
+}
+
+static int fast_set(FastBlock *b, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
+    for (size_t i = 0; i < n; i++)
+        if (vr[i] >= (fmi2ValueReference)b->n_vr || b->in_at[vr[i]] < 0)
+            return 0;
+    for (size_t i = 0; i < n; i++) {
+        double *slot = b->k_in + b->in_at[vr[i]];
+        if (memcmp(slot, &v[i], sizeof(double)) != 0) { /* the bits: -0.0 and NaNs count */
+            *slot = v[i];
+            b->y_valid = 0;
+            b->served = 1;
+        }
+    }
+    return 1;
+}
+
+static int fast_get(FastBlock *b, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
+    if (n == 0) /* as the slave: nothing asked, nothing computed */
+        return 1;
+    for (size_t i = 0; i < n; i++)
+        if (vr[i] >= (fmi2ValueReference)b->n_vr || b->y_at[vr[i]] < 0)
+            return 0;
+    if (!fast_outputs(b))
+        return 0;
+    for (size_t i = 0; i < n; i++)
+        v[i] = b->y_last[b->y_at[vr[i]]];
+    return 1;
+}
+
+static int fast_step(FastBlock *b, double t, double h) {
+    if (!(isfinite(h) && h > 0.0 && h == b->dt && isfinite(t)) ||
+        !(fabs(t - b->t_next) <= b->time_tol * fmax(1.0, fabs(b->t_next))))
+        return 0;
+    if (!fast_outputs(b))
+        return 0;
+    memcpy(b->k_in + b->n_in, b->res + b->next_at, (size_t)b->n_state * sizeof(double));
+    b->t_next = t + h;
+    b->y_valid = 0;
+    b->served = 1;
+    return 1;
+}
+
 /* ---- The exported FMI functions --------------------------------------------------------------- */
 
 #define FORWARD(name, ret, params, args, fail) \
@@ -795,6 +951,7 @@ EXPORT fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String 
     fmi2CallbackLogger logger = cb ? cb->logger : NULL;
     fmi2ComponentEnvironment env = cb ? cb->componentEnvironment : NULL;
     call_worst = fmi2OK;
+    current_call = NULL; /* no fast block can be attached to an instance not made yet */
     if (!cb) {
         fprintf(stderr, TAG "fmi2Instantiate(%s): no callback functions (FMI 2.0 requires them)\n", who);
         return NULL;
@@ -870,11 +1027,13 @@ EXPORT void fmi2FreeInstance(fmi2Component c) {
     if (!inst)
         return;
     trace("fmi2FreeInstance");
+    inst->fast = NULL; /* its memory belongs to the slave that goes now */
     /* "frees all the allocated memory": the states this instance created and nobody freed. */
     for (fmi2FMUstate s; (s = state_take_owned(inst)) != NULL;)
         real.fmi2FreeFMUstate(inst->real, &s);
     real.fmi2FreeInstance(inst->real);
     inst->magic = 0;
+    current_call = NULL;
     free(inst);
 }
 
@@ -885,6 +1044,7 @@ EXPORT fmi2Status fmi2Reset(fmi2Component c) {
     if (!inst)
         return fmi2Error;
     trace("fmi2Reset");
+    inst->fast = NULL; /* pythonfmu constructs the slave again: the old one's block goes */
     fmi2Status s = real.fmi2Reset(inst->real);
     if (s <= fmi2Warning)
         flush_constructor_log(inst->real);
@@ -917,6 +1077,13 @@ EXPORT fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], si
         return fmi2Error;
     if (n > 0 && (!vr || !v))
         return INSTANCE_ERROR(inst, "fmi2GetReal: NULL array for %zu values", n);
+    FastBlock *b = fast_of(inst);
+    if (b && fast_get(b, vr, n, v)) {
+        if (trace_on)
+            for (size_t i = 0; i < n; i++)
+                trace("fmi2GetReal vr=%u -> %.17g (fast)", vr[i], v[i]);
+        return fmi2OK;
+    }
     fmi2Status s = real.fmi2GetReal(inst->real, vr, n, v);
     if (trace_on)
         for (size_t i = 0; i < n; i++)
@@ -935,6 +1102,9 @@ EXPORT fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], si
     if (trace_on)
         for (size_t i = 0; i < n; i++)
             trace("fmi2SetReal vr=%u <- %.17g", vr[i], v[i]);
+    FastBlock *b = fast_of(inst);
+    if (b && fast_set(b, vr, n, v))
+        return fmi2OK;
     return combined(real.fmi2SetReal(inst->real, vr, n, v));
 }
 
@@ -945,6 +1115,9 @@ EXPORT fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolea
     if (!inst)
         return fmi2Error;
     trace("fmi2DoStep t=%.17g h=%.17g", t, h);
+    FastBlock *b = fast_of(inst);
+    if (b && fast_step(b, t, h))
+        return fmi2OK;
     return combined(real.fmi2DoStep(inst->real, t, h, no_prior));
 }
 

@@ -1,0 +1,250 @@
+"""Tier 2: the loader's fast path for the controller against the controller's own Python.
+
+With the kit's loader, the controller FMU hands the loader its C kernel and buffers
+(``uavarm_boot.FastBlock``), and the loader serves the plain fmi2SetReal / fmi2GetReal /
+fmi2DoStep itself; anything else reaches Python, which takes the inputs, state and time back
+first. ``UAVARM_FAST_PATH=0`` switches the fast path off. The same call sequence, with the
+plain calls and every kind of refusal mixed, must then give the same statuses, the same
+values (bits), the same messages and the same FMU state with the fast path and without it.
+"""
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import struct
+import subprocess
+import sys
+
+import pytest
+
+from fmu_helpers import ERROR, OK, WARNING, open_fmu  # noqa: E402
+
+fmpy = pytest.importorskip("fmpy")
+pytest.importorskip("pythonfmu")
+from fmpy.fmi1 import FMICallException  # noqa: E402
+from fmpy.fmi2 import fmi2Real, fmi2ValueReference  # noqa: E402
+
+from uavarm.core.params import PlantParams  # noqa: E402
+from uavarm.core.plant import PlantModel  # noqa: E402
+from uavarm.core.signals import CONTROLLER_INPUTS, STATE_NAMES, U_NAMES  # noqa: E402
+
+pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the loader is built for linux64 only")
+
+H = 1e-3
+_Y0 = PlantModel(PlantParams()).outputs()
+
+
+def _inputs(k: int) -> list[float]:
+    """Controller inputs (CONTROLLER_INPUTS order) at step k: the plant's default state, moving
+    a little, and a reference nearby."""
+    v = {n: float(_Y0[n]) for n in STATE_NAMES}
+    v.update({n: 0.0 for n in CONTROLLER_INPUTS if n.startswith("ref.")})
+    v["p.x"] += 1e-3 * k
+    v["q1"] = 0.02 * math.sin(0.3 * k)
+    v["dq2"] = 0.01 * math.cos(0.2 * k)
+    v["ref.p.x"], v["ref.p.z"], v["ref.euler.psi"] = 0.1, 0.5, 0.05 * k
+    return [v[n] for n in CONTROLLER_INPUTS]
+
+
+def _bits(values) -> bytes:
+    return struct.pack(f"{len(values)}d", *values)
+
+
+class _Driver:
+    """One controller instance driven through the loader's functions, recording what it saw."""
+
+    def __init__(self, path, fast: bool):
+        os.environ["UAVARM_FAST_PATH"] = "1" if fast else "0"
+        try:
+            self.inst = open_fmu(path, "fast" if fast else "slow")
+            self.inst.initialize()
+        finally:
+            os.environ.pop("UAVARM_FAST_PATH", None)
+        self.fmu, self.c = self.inst.fmu, self.inst.fmu.component
+        self.seen: list = []
+        self.outputs = self.inst.names("output")
+        self.in_vr = self._vr(CONTROLLER_INPUTS)
+
+    def _vr(self, names):
+        return (fmi2ValueReference * len(names))(*[self.inst.vr[n] for n in names])
+
+    def set(self, values, names=CONTROLLER_INPUTS):
+        vr = self.in_vr if names is CONTROLLER_INPUTS else self._vr(names)
+        st = self.fmu.dll.fmi2SetReal(self.c, vr, len(names), (fmi2Real * len(names))(*values))
+        self.seen.append(("set", int(st)))
+
+    def get(self, names):
+        values = (fmi2Real * len(names))()
+        st = self.fmu.dll.fmi2GetReal(self.c, self._vr(names), len(names), values)
+        self.seen.append(("get", int(st), _bits(list(values))))
+
+    def step(self, t, h=H):
+        self.seen.append(("step", int(self.fmu.dll.fmi2DoStep(self.c, t, h, 1))))
+
+    def state_bytes(self) -> bytes:
+        state = self.fmu.getFMUstate()
+        data = bytes(self.fmu.serializeFMUstate(state))
+        self.fmu.freeFMUstate(state)
+        return data
+
+    def messages(self):
+        return [(s, m) for s, m in self.inst.messages if s >= WARNING]
+
+    def close(self):
+        self.inst.fmu.freeInstance()
+        shutil.rmtree(self.inst.unzip_dir, ignore_errors=True)
+
+
+def _scenario(d: _Driver) -> None:
+    """Plain steps, with every way out of the fast path in between."""
+    t = 0.0
+    for k in range(40):
+        d.set(_inputs(k))
+        d.get(U_NAMES)
+        if k == 5:
+            d.get(d.outputs)                       # all outputs, the diagnostics included
+        if k == 8:
+            bad = _inputs(k)
+            bad[CONTROLLER_INPUTS.index("v.x")] = 1e9   # outside the envelope: held, refused
+            d.set(bad)
+            d.get(U_NAMES)
+            d.step(t)
+            d.set(_inputs(k))
+        if k == 12:
+            nan = _inputs(k)
+            nan[CONTROLLER_INPUTS.index("omega.y")] = float("nan")
+            d.set(nan)
+            d.step(t)                              # refused without a get first
+            d.set(_inputs(k))
+        if k == 15:
+            d.step(t + 0.5)                        # not the end of the last step
+        if k == 18:
+            d.get(["coord.pos_kp", "u.f"])         # a parameter: the slave answers
+        if k == 21:
+            q = _inputs(k)
+            q[CONTROLLER_INPUTS.index("quat.w")] = 2.0   # not a unit quaternion
+            d.set(q)
+            d.get(U_NAMES)
+            d.set(_inputs(k))
+        if k == 24:
+            zero = _inputs(k)
+            for c in "wxyz":
+                zero[CONTROLLER_INPUTS.index(f"quat.{c}")] = 0.0   # unconnected: hover command
+            d.set(zero)
+            d.get(U_NAMES)
+            d.set(_inputs(k))
+        if k == 27:
+            d.step(t, 2 * H)                       # another step size
+            t += 2 * H
+            continue
+        if k == 30:
+            d.seen.append(("state", d.state_bytes()))
+        d.step(t)
+        t += H
+    d.get(d.outputs)
+    d.seen.append(("state", d.state_bytes()))
+
+
+def test_the_fast_path_gives_what_the_slave_gives(built_fmus):
+    path = built_fmus["UAVARMController"].path
+    runs = {}
+    for fast in (False, True):
+        d = _Driver(path, fast)
+        try:
+            _scenario(d)
+            runs[fast] = (d.seen, d.messages())
+        finally:
+            d.close()
+    slow, fast = runs[False], runs[True]
+    assert len(slow[0]) == len(fast[0])
+    for k, (a, b) in enumerate(zip(slow[0], fast[0])):
+        assert a == b, f"call {k}: {a[:2]} without the fast path, {b[:2]} with it"
+    assert slow[1] == fast[1]
+    # The sequence did meet the refusals it was written for: a held output and a refused step
+    # outside the envelope, a refused step on a NaN and on a wrong time, a held output on a
+    # quaternion that is not one; every other call fmi2OK.
+    refused = [(entry[0], entry[1]) for entry in slow[0] if entry[0] != "state" and entry[1] != OK]
+    assert refused == [("get", WARNING), ("step", ERROR), ("step", ERROR), ("step", ERROR), ("get", WARNING)]
+    texts = [m for _, m in slow[1]]
+    assert [t.split(" ")[1] for t in texts[:3]] == ["v.x", "v.x", "omega.y"]
+    assert "currentCommunicationPoint" in texts[3] and "unit quaternion" in texts[4]
+
+
+def test_a_restored_state_continues_on_the_fast_path(built_fmus):
+    """setFMUstate in the middle of fast steps: both paths continue from the restored state."""
+    path = built_fmus["UAVARMController"].path
+    finals = {}
+    for fast in (False, True):
+        d = _Driver(path, fast)
+        try:
+            for k in range(10):
+                d.set(_inputs(k))
+                d.step(k * H)
+            saved = d.fmu.getFMUstate()
+            for k in range(10, 20):
+                d.set(_inputs(k))
+                d.step(k * H)
+            d.fmu.setFMUstate(saved)
+            d.fmu.freeFMUstate(saved)
+            for k in range(10, 25):
+                d.set(_inputs(k))
+                d.get(U_NAMES)
+                d.step(k * H)
+            finals[fast] = (d.seen, d.state_bytes())
+        finally:
+            d.close()
+    assert finals[False] == finals[True]
+
+
+_TRACE = """
+import sys
+sys.path.insert(0, sys.argv[2])
+from fmu_helpers import open_fmu
+inst = open_fmu(sys.argv[1], "traced")
+inst.initialize()
+for k in range(3):
+    inst.fmu.doStep(k * 1e-3, 1e-3)
+    inst.get(["u.f"])
+inst.fmu.freeInstance()
+"""
+
+
+def test_the_loader_serves_plain_steps_without_python(built_fmus, tmp_path):
+    """With the loader's trace on, the steps after initialization are answered by the loader."""
+    env = {**os.environ, "UAVARM_NATIVE_TRACE": "1"}
+    env.pop("UAVARM_FAST_PATH", None)
+    proc = subprocess.run([sys.executable, "-c", _TRACE, str(built_fmus["UAVARMController"].path),
+                           os.path.dirname(__file__)], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "fast block attached" in proc.stderr
+    assert proc.stderr.count("-> ") >= 3 and "(fast)" in proc.stderr
+
+
+def test_the_fast_path_can_be_switched_off(built_fmus):
+    env = {**os.environ, "UAVARM_NATIVE_TRACE": "1", "UAVARM_FAST_PATH": "0"}
+    proc = subprocess.run([sys.executable, "-c", _TRACE, str(built_fmus["UAVARMController"].path),
+                           os.path.dirname(__file__)], env=env, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "fast block" not in proc.stderr and "(fast)" not in proc.stderr
+
+
+def test_fmpy_raises_nothing_on_the_fast_path(built_fmus):
+    """FMPy's own wrappers over a fast instance: statuses OK, values those of the slow one."""
+    path = built_fmus["UAVARMController"].path
+    got = {}
+    for fast in (False, True):
+        d = _Driver(path, fast)
+        try:
+            rows = []
+            for k in range(20):
+                d.fmu.setReal(list(d.in_vr), _inputs(k))
+                try:
+                    rows.append(d.fmu.getReal([d.inst.vr[n] for n in U_NAMES]))
+                    d.fmu.doStep(k * H, H)
+                except FMICallException as exc:  # pragma: no cover - the assertion below says it
+                    pytest.fail(f"step {k}: {exc}")
+            got[fast] = rows
+        finally:
+            d.close()
+    assert got[False] == got[True]

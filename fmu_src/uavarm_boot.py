@@ -250,24 +250,45 @@ def fmt_time(t):
 # The fast path: the loader serves the ordinary step without entering Python
 # ---------------------------------------------------------------------------------------------
 
-# Layout of the loader's FastBlock (build_fmu/native/uavarm_loader.c, "The fast path").
+# Layouts of the loader's fast blocks (build_fmu/native/uavarm_loader.c, "The fast path"):
+# a header, then the fields of the controller's (LawBlock) or the plant's (PlantBlock) kind.
 FAST_MAGIC = 0x55464153
-FAST_VERSION = 1
+FAST_VERSION = 2
 _I32, _F64, _PTR = ctypes.c_int32, ctypes.c_double, ctypes.c_void_p
+_FAST_HEADER = [("magic", ctypes.c_uint32), ("version", ctypes.c_uint32), ("kind", _I32), ("engaged", _I32),
+                ("served", _I32), ("n_vr", _I32), ("in_at", _PTR), ("y_at", _PTR),
+                ("dt", _F64), ("t_next", _F64), ("time_tol", _F64)]
 
 
-class FastBlock(ctypes.Structure):
-    """What a slave shares with the kit's loader so that the loader serves fmi2SetReal of the
-    inputs, fmi2GetReal of the outputs and fmi2DoStep by calling the slave's C kernel itself.
-    The fields are documented with the C struct; every pointer is to memory the slave keeps."""
+class LawBlock(ctypes.Structure):
+    """What the controller shares with the kit's loader so that the loader serves fmi2SetReal
+    of its inputs, fmi2GetReal of its outputs and fmi2DoStep by calling the law's C kernel
+    itself. The fields are documented with the C struct; every pointer is to memory the slave
+    keeps."""
 
-    _fields_ = [("magic", ctypes.c_uint32), ("version", ctypes.c_uint32),
-                ("engaged", _I32), ("served", _I32), ("n_vr", _I32), ("n_in", _I32),
-                ("n_state", _I32), ("n_y", _I32), ("next_at", _I32), ("quat", _I32), ("theta", _I32),
-                ("y_valid", _I32), ("y_last_valid", _I32), ("pad", _I32),
-                ("in_at", _PTR), ("y_at", _PTR), ("y_from", _PTR), ("bound", _PTR),
-                ("k_in", _PTR), ("k_chain", _PTR), ("k_gains", _PTR), ("res", _PTR), ("y_last", _PTR),
-                ("kernel", _PTR), ("theta_max", _F64), ("dt", _F64), ("t_next", _F64), ("time_tol", _F64)]
+    KIND = 1
+    _fields_ = _FAST_HEADER + [
+        ("n_in", _I32), ("n_state", _I32), ("n_y", _I32), ("next_at", _I32), ("quat", _I32), ("theta", _I32),
+        ("y_valid", _I32), ("y_last_valid", _I32),
+        ("y_from", _PTR), ("bound", _PTR), ("k_in", _PTR), ("k_chain", _PTR), ("k_gains", _PTR), ("res", _PTR),
+        ("y_last", _PTR), ("kernel", _PTR), ("theta_max", _F64)]
+
+
+class PlantBlock(ctypes.Structure):
+    """:class:`LawBlock` for the plant: its RK4 sub-step and outputs kernels, its state."""
+
+    KIND = 2
+    _fields_ = _FAST_HEADER + [
+        ("n_in", _I32), ("n_s", _I32), ("n_y", _I32), ("n_sub", _I32), ("force_at", _I32), ("y_valid", _I32),
+        ("bound", _PTR), ("c", _PTR), ("s", _PTR), ("work", _PTR), ("res", _PTR), ("y", _PTR),
+        ("k_chain", _PTR), ("k_plant", _PTR), ("k_rotor", _PTR), ("step_free", _PTR), ("step_force", _PTR),
+        ("outputs", _PTR), ("max_speed", _F64), ("max_rate", _F64), ("max_dist", _F64), ("max_jrate", _F64),
+        ("t_model", _F64)]
+
+
+def c_address(function) -> int:
+    """The address of a ctypes function, for a fast block."""
+    return ctypes.cast(function, ctypes.c_void_p).value
 
 
 _LOADERS = {}  # loader path -> its uavarm_fast_attach, or None (not the kit's loader)
@@ -371,8 +392,9 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
 
     # The build of the slave's FMU (resources/uavarm_build.json), in its FMU states.
     build_id = "source"
-    # Whether the slave implements _fast_fill / _fast_pull (the loader may serve its steps).
-    FAST_PATH = False
+    # The fast block type of a slave that implements _fast_fill / _fast_pull (the loader may
+    # then serve its plain calls), or None.
+    FAST_BLOCK = None
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -538,30 +560,52 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
     def _engage(self):
         """Let the loader serve the next plain calls, if the slave can be served (after a step
         or an initialization that succeeded, or a restored state)."""
-        if not self.FAST_PATH or self._phase != "step" or self._failure is not None:
+        if self.FAST_BLOCK is None or self._phase != "step" or self._failure is not None:
             return
         try:
             block = self._fast
             if block is None:
                 attach = fast_attach_function(self.resources, type(self).__name__)
                 if attach is None:
-                    self.FAST_PATH = False  # for this instance: no loader to serve it
+                    self.FAST_BLOCK = None  # for this instance: no loader to serve it
                     return
-                block = FastBlock(magic=FAST_MAGIC, version=FAST_VERSION)
-                if not self._fast_fill(block) or not attach(ctypes.addressof(block)):
+                kind = self.FAST_BLOCK
+                block = kind(magic=FAST_MAGIC, version=FAST_VERSION, kind=kind.KIND)
+                if not self._fill_block(block) or not attach(ctypes.addressof(block)):
                     return
                 self._fast = block
-            elif not self._fast_fill(block):
+            elif not self._fill_block(block):
                 return
             block.served = 0
             block.engaged = 1
         except Exception as exc:  # never in the way of the slow path
             self._internal("engaging the fast path", exc)
 
+    def _fill_block(self, block):
+        """The header of ``block`` (value-reference tables, time), then :meth:`_fast_fill`."""
+        tables = getattr(self, "_fast_vr_tables", None)
+        if tables is None:
+            n_vr = max(self.vars) + 1
+            in_at, y_at = (_I32 * n_vr)(*([-1] * n_vr)), (_I32 * n_vr)(*([-1] * n_vr))
+            position = {name: k for k, name in enumerate(self._fast_input_order())}
+            for vr, name in self._real_input_name.items():
+                in_at[vr] = position[name]
+            for vr, k in self._real_output_index.items():
+                y_at[vr] = k
+            tables = self._fast_vr_tables = (n_vr, in_at, y_at)
+        block.n_vr = tables[0]
+        block.in_at, block.y_at = ctypes.addressof(tables[1]), ctypes.addressof(tables[2])
+        block.t_next, block.time_tol = self._t_next, TIME_TOLERANCE
+        return self._fast_fill(block)
+
+    def _fast_input_order(self):
+        """The input names in the order of the block's input vector."""
+        return self._input_names
+
     def _fast_fill(self, block):
-        """Fill ``block`` from the slave's current inputs, state and time; False if this state
-        cannot be served (the slave then answers every call itself). Subclasses that have a
-        C kernel implement it, with :meth:`_fast_pull`."""
+        """Fill the kind's fields of ``block`` (and ``dt``) from the slave's inputs, state and
+        time; False if this state cannot be served (the slave then answers every call itself).
+        Subclasses with a ``FAST_BLOCK`` implement it, with :meth:`_fast_pull`."""
         return False
 
     def _fast_pull(self, block):

@@ -93,7 +93,7 @@ def input_envelope():
 class UAVARMController(boot.CoreSlave):
     """The controller FMU; variables from ``fmi_support.controller_spec()``."""
 
-    FAST_PATH = True  # the coordinated and decoupled laws are one C kernel call per step
+    FAST_BLOCK = boot.LawBlock  # the coordinated and decoupled laws are one C kernel call per step
 
     def __init__(self, **kwargs):
         super().__init__(spec=fmi.controller_spec(), params_factory=core.controller.ControllerParams,
@@ -227,24 +227,6 @@ class UAVARMController(boot.CoreSlave):
 
     # -- the fast path: the loader steps the law's C kernel itself (uavarm_boot.FastBlock) ---
 
-    def _fast_tables(self):
-        """The value-reference tables of the fast block, built once: ctypes arrays kept here."""
-        if getattr(self, "_fast_static", None) is None:
-            i32 = ctypes.c_int32
-            n_vr = max(self.vars) + 1
-            in_at, y_at = (i32 * n_vr)(*([-1] * n_vr)), (i32 * n_vr)(*([-1] * n_vr))
-            position = {name: k for k, name in enumerate(self._input_names)}
-            for vr, name in self._real_input_name.items():
-                in_at[vr] = position[name]
-            for vr, k in self._real_output_index.items():
-                y_at[vr] = k
-            y_from = (i32 * len(self._from_law))(*self._from_law)
-            bound = (ctypes.c_double * len(self._input_names))(
-                *(self._envelope[n][0] if n in self._envelope else math.inf for n in self._input_names))
-            y_last = (ctypes.c_double * len(self._output_names))()
-            self._fast_static = (n_vr, in_at, y_at, y_from, bound, y_last)
-        return self._fast_static
-
     def _fast_fill(self, block):
         ctrl = self._ctrl
         kernel = ctrl.c_kernel() if ctrl is not None else None
@@ -253,20 +235,26 @@ class UAVARMController(boot.CoreSlave):
         x_buf, chain, gains, out = kernel.buffers
         if len(x_buf) != kernel.n_in + kernel.n_state:
             return False
-        n_vr, in_at, y_at, y_from, bound, y_last = self._fast_tables()
+        static = getattr(self, "_fast_static", None)
+        if static is None:  # built once: ctypes arrays the block points at
+            y_from = (ctypes.c_int32 * len(self._from_law))(*self._from_law)
+            bound = (ctypes.c_double * len(self._input_names))(
+                *(self._envelope[n][0] if n in self._envelope else math.inf for n in self._input_names))
+            static = self._fast_static = (y_from, bound, (ctypes.c_double * len(self._output_names))())
+        y_from, bound, y_last = static
         x_buf[:] = self._flat_inputs() + ctrl.state_vector()
         addr = ctypes.addressof
-        block.n_vr, block.n_in, block.n_state, block.n_y = n_vr, kernel.n_in, kernel.n_state, len(y_from)
+        block.n_in, block.n_state, block.n_y = kernel.n_in, kernel.n_state, len(y_from)
         block.next_at, block.quat, block.theta, block.theta_max = kernel.next_at, kernel.quat, kernel.theta, kernel.theta_max
-        block.in_at, block.y_at, block.y_from, block.bound = addr(in_at), addr(y_at), addr(y_from), addr(bound)
+        block.y_from, block.bound = addr(y_from), addr(bound)
         block.k_in, block.k_chain, block.k_gains, block.res = addr(x_buf), addr(chain), addr(gains), addr(out)
-        block.kernel = ctypes.cast(kernel.function, ctypes.c_void_p).value
+        block.kernel = boot.c_address(kernel.function)
         block.y_last = addr(y_last)
         if self._last_valid is not None:
             y_last[:] = self._last_valid
         block.y_last_valid = int(self._last_valid is not None)
         block.y_valid = 0
-        block.dt, block.t_next, block.time_tol = kernel.dt, self._t_next, boot.TIME_TOLERANCE
+        block.dt = kernel.dt
         self._fast_kernel = kernel  # its buffers must live as long as the block points at them
         return True
 
@@ -282,7 +270,7 @@ class UAVARMController(boot.CoreSlave):
         self._ctrl.set_state_vector(values[n:])
         self._t_next = self._t = block.t_next
         if block.y_last_valid:
-            self._last_valid = self._fast_static[5][:block.n_y]
+            self._last_valid = self._fast_static[2][:block.n_y]
 
     def _capture(self):
         return {

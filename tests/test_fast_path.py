@@ -1,9 +1,9 @@
-"""Tier 2: the loader's fast path for the controller against the controller's own Python.
+"""Tier 2: the loader's fast path for the controller and the plant against their own Python.
 
-With the kit's loader, the controller FMU hands the loader its C kernel and buffers
-(``uavarm_boot.FastBlock``), and the loader serves the plain fmi2SetReal / fmi2GetReal /
-fmi2DoStep itself; anything else reaches Python, which takes the inputs, state and time back
-first. ``UAVARM_FAST_PATH=0`` switches the fast path off. The same call sequence, with the
+With the kit's loader, the controller and plant FMUs hand the loader their C kernels and
+buffers (``uavarm_boot.LawBlock``, ``PlantBlock``), and the loader serves the plain
+fmi2SetReal / fmi2GetReal / fmi2DoStep itself; anything else reaches Python, which takes the
+inputs, state and time back first. ``UAVARM_FAST_PATH=0`` switches the fast path off. The same call sequence, with the
 plain calls and every kind of refusal mixed, must then give the same statuses, the same
 values (bits), the same messages and the same FMU state with the fast path and without it.
 """
@@ -27,7 +27,7 @@ from fmpy.fmi2 import fmi2Real, fmi2ValueReference  # noqa: E402
 
 from uavarm.core.params import PlantParams  # noqa: E402
 from uavarm.core.plant import PlantModel  # noqa: E402
-from uavarm.core.signals import CONTROLLER_INPUTS, STATE_NAMES, U_NAMES  # noqa: E402
+from uavarm.core.signals import CONTROLLER_INPUTS, PLANT_INPUTS, STATE_NAMES, U_NAMES  # noqa: E402
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the loader is built for linux64 only")
 
@@ -54,7 +54,7 @@ def _bits(values) -> bytes:
 class _Driver:
     """One controller instance driven through the loader's functions, recording what it saw."""
 
-    def __init__(self, path, fast: bool):
+    def __init__(self, path, fast: bool, inputs=CONTROLLER_INPUTS):
         os.environ["UAVARM_FAST_PATH"] = "1" if fast else "0"
         try:
             self.inst = open_fmu(path, "fast" if fast else "slow")
@@ -64,13 +64,15 @@ class _Driver:
         self.fmu, self.c = self.inst.fmu, self.inst.fmu.component
         self.seen: list = []
         self.outputs = self.inst.names("output")
-        self.in_vr = self._vr(CONTROLLER_INPUTS)
+        self.inputs = inputs
+        self.in_vr = self._vr(inputs)
 
     def _vr(self, names):
         return (fmi2ValueReference * len(names))(*[self.inst.vr[n] for n in names])
 
-    def set(self, values, names=CONTROLLER_INPUTS):
-        vr = self.in_vr if names is CONTROLLER_INPUTS else self._vr(names)
+    def set(self, values, names=None):
+        names = names or self.inputs
+        vr = self.in_vr if names is self.inputs else self._vr(names)
         st = self.fmu.dll.fmi2SetReal(self.c, vr, len(names), (fmi2Real * len(names))(*values))
         self.seen.append(("set", int(st)))
 
@@ -171,6 +173,75 @@ def test_the_fast_path_gives_what_the_slave_gives(built_fmus):
     assert "currentCommunicationPoint" in texts[3] and "unit quaternion" in texts[4]
 
 
+HOVER = PlantModel(PlantParams()).chain.total_mass * PlantParams().g
+
+
+def _plant_inputs(k: int, force=(0.0, 0.0, 0.0)) -> list[float]:
+    v = {"u.f": HOVER * (1.0 + 0.01 * math.sin(0.2 * k)), "u.tau_x": 1e-3, "u.tau_y": -5e-4 * k,
+         "u.tau_z": 0.0, "u.tau_q1": 0.02, "u.tau_q2": -0.01 * math.cos(k),
+         "wind.x": 0.5, "wind.y": -0.2, "wind.z": 0.0}
+    v.update(zip(("F_ext.x", "F_ext.y", "F_ext.z"), force))
+    return [v[n] for n in PLANT_INPUTS]
+
+
+def _plant_scenario(d: _Driver) -> None:
+    """The plant's plain steps with the force kernel, the sub-steps of a longer step, and every
+    way out of the fast path in between, up to a state that leaves the validity envelope."""
+    t = 0.0
+    for k in range(60):
+        force = (0.3, 0.0, -0.1) if 10 <= k < 20 else (0.0, -0.0, 0.0)
+        d.set(_plant_inputs(k, force))
+        if k == 5:
+            bad = _plant_inputs(k)
+            bad[PLANT_INPUTS.index("u.f")] = 1e7        # outside the envelope
+            d.set(bad)
+            d.step(t)
+            d.set(_plant_inputs(k))
+        if k == 7:
+            d.set([float("inf")], ["wind.y"])         # not finite
+            d.step(t)
+            d.set(_plant_inputs(k))
+        if k == 9:
+            d.step(t - 0.25)                          # not the end of the last step
+        if k == 25:
+            d.step(t, 2.5 * H)                        # three sub-steps of h_max = 1 ms
+            t += 2.5 * H
+            d.get(d.outputs)
+            continue
+        if k == 30:
+            d.get(["solver.h_max", "p.z"])             # a parameter: the slave answers
+            d.seen.append(("state", d.state_bytes()))
+        if k >= 50:                                   # a push that leaves the speed envelope
+            d.set(_plant_inputs(k, (1e4, 0.0, 0.0)))
+        d.step(t)
+        t += H
+        d.get(d.outputs if k % 10 == 0 else STATE_NAMES)
+    d.seen.append(("state", d.state_bytes()))
+
+
+def test_the_plant_fast_path_gives_what_the_slave_gives(built_fmus):
+    path = built_fmus["UAVARMPlant"].path
+    runs = {}
+    for fast in (False, True):
+        d = _Driver(path, fast, PLANT_INPUTS)
+        try:
+            _plant_scenario(d)
+            runs[fast] = (d.seen, d.messages())
+        finally:
+            d.close()
+    slow, fast = runs[False], runs[True]
+    assert len(slow[0]) == len(fast[0])
+    for k, (a, b) in enumerate(zip(slow[0], fast[0])):
+        assert a == b, f"call {k}: {a[:2]} without the fast path, {b[:2]} with it"
+    assert slow[1] == fast[1]
+    texts = [m for _, m in slow[1]]
+    assert [t.split(" ")[1] for t in texts[:2]] == ["u.f", "wind.y"]
+    assert "currentCommunicationPoint" in texts[2]
+    assert any("exceeds the model's validity limit" in t for t in texts[3:]), texts
+    refused = [entry[0] for entry in slow[0] if entry[0] != "state" and entry[1] != OK]
+    assert refused.count("step") >= 4 and set(refused) == {"step"}
+
+
 def test_a_restored_state_continues_on_the_fast_path(built_fmus):
     """setFMUstate in the middle of fast steps: both paths continue from the restored state."""
     path = built_fmus["UAVARMController"].path
@@ -203,22 +274,24 @@ sys.path.insert(0, sys.argv[2])
 from fmu_helpers import open_fmu
 inst = open_fmu(sys.argv[1], "traced")
 inst.initialize()
-for k in range(3):
+for k in range(4):
     inst.fmu.doStep(k * 1e-3, 1e-3)
-    inst.get(["u.f"])
+    inst.get([inst.names("output")[0]])
 inst.fmu.freeInstance()
 """
 
 
-def test_the_loader_serves_plain_steps_without_python(built_fmus, tmp_path):
-    """With the loader's trace on, the steps after initialization are answered by the loader."""
+@pytest.mark.parametrize("name", ["UAVARMController", "UAVARMPlant"])
+def test_the_loader_serves_plain_steps_without_python(built_fmus, name):
+    """With the loader's trace on, the steps after the first are answered by the loader."""
     env = {**os.environ, "UAVARM_NATIVE_TRACE": "1"}
     env.pop("UAVARM_FAST_PATH", None)
-    proc = subprocess.run([sys.executable, "-c", _TRACE, str(built_fmus["UAVARMController"].path),
+    proc = subprocess.run([sys.executable, "-c", _TRACE, str(built_fmus[name].path),
                            os.path.dirname(__file__)], env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "fast block attached" in proc.stderr
-    assert proc.stderr.count("-> ") >= 3 and "(fast)" in proc.stderr
+    # The plant engages after its first step (the step size it serves), the controller before.
+    assert proc.stderr.count("(fast)") >= 3, proc.stderr[-2000:]
 
 
 def test_the_fast_path_can_be_switched_off(built_fmus):

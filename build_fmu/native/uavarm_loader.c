@@ -729,52 +729,63 @@ static int check_serialized(const fmi2Byte *bytes, size_t n, char *why, size_t s
 
 /* ---- The fast path ---------------------------------------------------------------------------
  *
- * A slave whose step is one generated C kernel (the controller: its law, uavarm_core.control_law)
- * can have its ordinary step served here, without entering Python: fmi2SetReal of its inputs,
- * fmi2GetReal of its outputs and fmi2DoStep. The slave (uavarm_boot.FastPath) allocates a
- * FastBlock and everything it points to, fills it from its own state and registers it with
- * uavarm_fast_attach, called from Python during a call the loader forwarded (so the loader
- * knows the instance). While ``engaged`` is 1 the loader owns the inputs, the kernel's state and
- * the time in the block; it sets ``served`` when it changed them, and the slave reads them back
- * (and sets ``engaged`` to 0) at the start of every call that reaches Python.
+ * A slave whose step is generated C (uavarm_core.codegen) can have its ordinary calls served
+ * here, without entering Python: the controller (its law, one kernel: LawBlock) and the plant
+ * (its RK4 sub-step and its outputs: PlantBlock). The slave (uavarm_boot.CoreSlave._engage)
+ * allocates the block and everything it points to, fills it from its own state and registers
+ * it with uavarm_fast_attach, called from Python during a call the loader forwarded (so the
+ * loader knows the instance). While ``engaged`` is 1 the loader owns the inputs, the state
+ * and the time in the block; it sets ``served`` when it changed them, and the slave reads them
+ * back (and sets ``engaged`` to 0) at the start of every call that reaches Python.
  *
  * The loader serves a call only when it is the plain case, and otherwise forwards it unchanged
  * to Python, which then answers exactly as without the fast path (messages, held outputs,
  * refusals):
- *   - fmi2SetReal: every value reference is an input of the block (the values are stored as
- *     they come, NaN included: Python, too, refuses them only when they are used);
- *   - fmi2GetReal: every value reference is an output of the block, and the outputs are known
- *     or the kernel can compute them: every input finite and within the slave's envelope, a
- *     unit attitude quaternion (0.5 < |q| < 1.5), |ref.euler.theta| <= theta_max, and every
- *     output finite;
- *   - fmi2DoStep: a positive finite step of exactly the size the gains are bound for, starting
- *     at the end of the last step (within time_tol relative to max(1 s, |t|)), and outputs
- *     computable as for fmi2GetReal. The kernel's advanced state becomes the state.
- * The kernel is the one Python calls, with the same buffers, so both paths give the same bits.
+ *   - fmi2SetReal: every value reference is an input of the block (values are stored as they
+ *     come, NaN included: the slave, too, refuses them only when they are used);
+ *   - fmi2GetReal: every value reference is an output of the block, and the outputs can be
+ *     computed without a message. The controller's outputs need every input finite and within
+ *     the slave's envelope, a unit attitude quaternion (0.5 < |q| < 1.5),
+ *     |ref.euler.theta| <= theta_max and finite results; the plant's depend on its state only;
+ *   - fmi2DoStep: a positive finite step of exactly the size the block is bound for, starting
+ *     at the end of the last step (within time_tol relative to max(1 s, |t|)). The controller
+ *     needs its outputs as above and takes the kernel's advanced state; the plant needs every
+ *     input finite and within its envelope, and every sub-step within the validity envelope
+ *     the slave checks (else the whole step goes to Python, from the state before it).
+ * The kernels are the ones Python calls, on the same values, so both paths give the same bits.
  */
 #define FAST_MAGIC 0x55464153u /* "UFAS" */
-#define FAST_VERSION 1
+#define FAST_VERSION 2
+#define FAST_LAW 1
+#define FAST_PLANT 2
 
-typedef void (*fast_kernel)(const double *restrict x, const double *restrict chain, const double *restrict gains,
-                            double *restrict out);
-
-/* Layout shared with uavarm_boot.FastBlock (ctypes): change both, and FAST_VERSION. */
-typedef struct FastBlock {
+/* Layouts shared with uavarm_boot (ctypes LawBlock and PlantBlock): change both, and FAST_VERSION. */
+typedef struct FastBlock { /* the header of both */
     uint32_t magic, version;
+    int32_t kind;           /* FAST_LAW or FAST_PLANT */
     int32_t engaged;        /* written by the slave: 1 = the loader serves the plain calls */
     int32_t served;         /* written by the loader: it changed inputs, state, time or outputs */
     int32_t n_vr;           /* length of in_at and y_at (largest value reference + 1) */
+    const int32_t *in_at;   /* [n_vr]: value reference -> input index, or -1 */
+    const int32_t *y_at;    /* [n_vr]: value reference -> output index, or -1 */
+    double dt;              /* s: the step size served */
+    double t_next;          /* s: where the next step must start */
+    double time_tol;        /* relative */
+} FastBlock;
+
+typedef void (*law_kernel)(const double *restrict x, const double *restrict chain, const double *restrict gains,
+                           double *restrict out);
+
+typedef struct {
+    FastBlock h;
     int32_t n_in;           /* inputs: k_in[0 .. n_in) */
-    int32_t n_state;        /* the kernel's state: k_in[n_in .. n_in + n_state) */
-    int32_t n_y;            /* outputs served */
+    int32_t n_state;        /* the law's state: k_in[n_in .. n_in + n_state) */
+    int32_t n_y;            /* outputs */
     int32_t next_at;        /* where the advanced state starts in res */
     int32_t quat;           /* index of quat.w in the inputs (w, x, y, z follow) */
     int32_t theta;          /* index of ref.euler.theta in the inputs */
     int32_t y_valid;        /* res and y_last are the kernel's result for the inputs and state */
     int32_t y_last_valid;   /* y_last holds the last outputs computed here */
-    int32_t pad;
-    const int32_t *in_at;   /* [n_vr]: value reference -> input index, or -1 */
-    const int32_t *y_at;    /* [n_vr]: value reference -> output index, or -1 */
     const int32_t *y_from;  /* [n_y]: output k is res[y_from[k]] */
     const double *bound;    /* [n_in]: |input| <= bound (inf: finite is enough) */
     double *k_in;           /* [n_in + n_state]: the kernel's first argument */
@@ -782,12 +793,34 @@ typedef struct FastBlock {
     const double *k_gains;
     double *res;            /* the kernel's outputs */
     double *y_last;         /* [n_y] */
-    void *kernel;           /* fast_kernel */
+    void *kernel;           /* law_kernel */
     double theta_max;       /* rad */
-    double dt;              /* s: the step the gains are for */
-    double t_next;          /* s: where the next step must start */
-    double time_tol;        /* relative */
-} FastBlock;
+} LawBlock;
+
+typedef void (*plant_step_kernel)(const double *restrict s, const double *restrict c, const double *restrict chain,
+                                  const double *restrict plant, const double *restrict rotor, double *restrict out);
+typedef void (*plant_out_kernel)(const double *restrict s, const double *restrict chain, const double *restrict plant,
+                                 const double *restrict rotor, double *restrict out);
+
+typedef struct {
+    FastBlock h;
+    int32_t n_in;           /* inputs: c[0 .. n_in) (u, wind, F_ext) */
+    int32_t n_s;            /* state: s[0 .. n_s) (the rigid-body state, then the rotor thrusts) */
+    int32_t n_y;            /* outputs */
+    int32_t n_sub;          /* RK4 sub-steps of one step of dt */
+    int32_t force_at;       /* c[force_at .. +3) is the tool force: the other kernel when nonzero */
+    int32_t y_valid;        /* y holds the outputs of s */
+    const double *bound;    /* [n_in]: |input| <= bound */
+    double *c;              /* the step kernels' inputs: n_in inputs, then the dt's constants */
+    double *s;              /* [n_s] the state */
+    double *work;           /* [n_s] a sub-step's starting state */
+    double *res;            /* [n_s + 5] a sub-step's result: state, speed, rate, dist, joint rate, sum of squares */
+    double *y;              /* [n_y] */
+    const double *k_chain, *k_plant, *k_rotor;
+    void *step_free, *step_force, *outputs;
+    double max_speed, max_rate, max_dist, max_jrate;
+    double t_model;         /* s: the model's clock (its messages) */
+} PlantBlock;
 
 /* Register (or with NULL drop) the fast block of the instance whose call is being forwarded.
  * Returns 1 if registered, 0 if refused (no such call, or a block of another layout). */
@@ -796,9 +829,19 @@ EXPORT int uavarm_fast_attach(void *block) {
     if (!inst || inst->magic != INSTANCE_MAGIC)
         return 0;
     FastBlock *b = block;
-    if (b && (b->magic != FAST_MAGIC || b->version != FAST_VERSION || !b->kernel || b->n_in <= 0 ||
-              b->n_state < 0 || b->n_y <= 0 || b->n_vr <= 0))
+    if (b && (b->magic != FAST_MAGIC || b->version != FAST_VERSION || b->n_vr <= 0 || !b->in_at || !b->y_at))
         b = NULL;
+    if (b && b->kind == FAST_LAW) {
+        const LawBlock *l = block;
+        if (!l->kernel || l->n_in <= 0 || l->n_state < 0 || l->n_y <= 0)
+            b = NULL;
+    } else if (b && b->kind == FAST_PLANT) {
+        const PlantBlock *pb = block;
+        if (!pb->step_free || !pb->step_force || !pb->outputs || pb->n_in <= 0 || pb->n_s <= 0 || pb->n_sub <= 0)
+            b = NULL;
+    } else {
+        b = NULL;
+    }
     inst->fast = b;
     trace("fast block %s", b ? "attached" : "detached");
     return b != NULL;
@@ -809,19 +852,25 @@ static inline FastBlock *fast_of(Instance *inst) {
     return b && b->engaged ? b : NULL;
 }
 
-/* The outputs for the current inputs and state; 0 if Python must decide (nothing changed). */
-static int fast_outputs(FastBlock *b) {
+static int within(const double *x, const double *bound, int32_t n) {
+    for (int32_t i = 0; i < n; i++)
+        if (!isfinite(x[i]) || fabs(x[i]) > bound[i])
+            return 0;
+    return 1;
+}
+
+/* The controller's outputs for the current inputs and state; 0 if Python must decide. */
+static int law_outputs(LawBlock *b) {
     if (b->y_valid)
         return 1;
     const double *x = b->k_in;
-    for (int32_t i = 0; i < b->n_in; i++)
-        if (!isfinite(x[i]) || fabs(x[i]) > b->bound[i])
-            return 0;
+    if (!within(x, b->bound, b->n_in))
+        return 0;
     const double *q = x + b->quat;
     double qn = sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]);
     if (!(qn > 0.5 && qn < 1.5) || fabs(x[b->theta]) > b->theta_max)
         return 0;
-    ((fast_kernel)b->kernel)(b->k_in, b->k_chain, b->k_gains, b->res);
+    ((law_kernel)b->kernel)(b->k_in, b->k_chain, b->k_gains, b->res);
     double sum = 0.0;
     for (int32_t k = 0; k < b->n_y; k++)
         sum += b->res[b->y_from[k]];
@@ -831,7 +880,15 @@ static int fast_outputs(FastBlock *b) {
         b->y_last[k] = b->res[b->y_from[k]];
     b->y_valid = 1;
     b->y_last_valid = 1;
-    b->served = 1;
+    b->h.served = 1;
+    return 1;
+}
+
+static int plant_outputs(PlantBlock *b) {
+    if (!b->y_valid) {
+        ((plant_out_kernel)b->outputs)(b->s, b->k_chain, b->k_plant, b->k_rotor, b->y);
+        b->y_valid = 1;
+    }
     return 1;
 }
 
@@ -839,11 +896,13 @@ static int fast_set(FastBlock *b, const fmi2ValueReference vr[], size_t n, const
     for (size_t i = 0; i < n; i++)
         if (vr[i] >= (fmi2ValueReference)b->n_vr || b->in_at[vr[i]] < 0)
             return 0;
+    double *inputs = b->kind == FAST_LAW ? ((LawBlock *)b)->k_in : ((PlantBlock *)b)->c;
     for (size_t i = 0; i < n; i++) {
-        double *slot = b->k_in + b->in_at[vr[i]];
+        double *slot = inputs + b->in_at[vr[i]];
         if (memcmp(slot, &v[i], sizeof(double)) != 0) { /* the bits: -0.0 and NaNs count */
             *slot = v[i];
-            b->y_valid = 0;
+            if (b->kind == FAST_LAW) /* the plant's outputs depend on its state only */
+                ((LawBlock *)b)->y_valid = 0;
             b->served = 1;
         }
     }
@@ -856,10 +915,47 @@ static int fast_get(FastBlock *b, const fmi2ValueReference vr[], size_t n, fmi2R
     for (size_t i = 0; i < n; i++)
         if (vr[i] >= (fmi2ValueReference)b->n_vr || b->y_at[vr[i]] < 0)
             return 0;
-    if (!fast_outputs(b))
-        return 0;
+    const double *y;
+    if (b->kind == FAST_LAW) {
+        if (!law_outputs((LawBlock *)b))
+            return 0;
+        y = ((LawBlock *)b)->y_last;
+    } else {
+        plant_outputs((PlantBlock *)b);
+        y = ((PlantBlock *)b)->y;
+    }
     for (size_t i = 0; i < n; i++)
-        v[i] = b->y_last[b->y_at[vr[i]]];
+        v[i] = y[b->y_at[vr[i]]];
+    return 1;
+}
+
+static int law_step(LawBlock *b) {
+    if (!law_outputs(b))
+        return 0;
+    memcpy(b->k_in + b->n_in, b->res + b->next_at, (size_t)b->n_state * sizeof(double));
+    b->y_valid = 0;
+    return 1;
+}
+
+static int plant_step(PlantBlock *b) {
+    const double *c = b->c;
+    if (!within(c, b->bound, b->n_in))
+        return 0;
+    const double *f = c + b->force_at;
+    plant_step_kernel run = (plant_step_kernel)(f[0] != 0.0 || f[1] != 0.0 || f[2] != 0.0 ? b->step_force : b->step_free);
+    size_t bytes = (size_t)b->n_s * sizeof(double);
+    memcpy(b->work, b->s, bytes);
+    for (int32_t k = 0; k < b->n_sub; k++) {
+        run(b->work, c, b->k_chain, b->k_plant, b->k_rotor, b->res);
+        const double *e = b->res + b->n_s; /* speed, rate, dist, joint rate, sum of squares */
+        if (!(e[0] <= b->max_speed && e[1] <= b->max_rate && e[3] <= b->max_jrate && e[2] <= b->max_dist &&
+              e[4] < INFINITY))
+            return 0; /* the slave checks, and says why, from the state before the step */
+        memcpy(b->work, b->res, bytes);
+    }
+    memcpy(b->s, b->work, bytes);
+    b->t_model = b->t_model + b->h.dt;
+    b->y_valid = 0;
     return 1;
 }
 
@@ -867,11 +963,9 @@ static int fast_step(FastBlock *b, double t, double h) {
     if (!(isfinite(h) && h > 0.0 && h == b->dt && isfinite(t)) ||
         !(fabs(t - b->t_next) <= b->time_tol * fmax(1.0, fabs(b->t_next))))
         return 0;
-    if (!fast_outputs(b))
+    if (!(b->kind == FAST_LAW ? law_step((LawBlock *)b) : plant_step((PlantBlock *)b)))
         return 0;
-    memcpy(b->k_in + b->n_in, b->res + b->next_at, (size_t)b->n_state * sizeof(double));
     b->t_next = t + h;
-    b->y_valid = 0;
     b->served = 1;
     return 1;
 }

@@ -498,13 +498,7 @@ class PlantModel:
             raise PlantError(f"non-finite input at t = {self.t:.6g} s")
         if dt <= 0.0:
             raise PlantError(f"step size {dt!r} must be positive")
-        tail = self._tails.get(dt)
-        if tail is None:  # sub-steps and motor decay factors, the same for every step of this dt
-            nsub = max(1, math.ceil(dt / self.params.solver.h_max - 1e-9))
-            h = dt / nsub
-            r = self.rotors
-            tail = self._tails[dt] = (nsub, [h, r.decay(0.5 * h), r.decay(h), 1.0 if r.tau_m > 0.0 else 0.0])
-        nsub, rest = tail
+        nsub, rest = self.step_tail(dt)
         c += rest
         if self.dyn is None:
             run = self._step_force if (c[7 + n] or c[8 + n] or c[9 + n]) else self._step_free
@@ -521,6 +515,37 @@ class PlantModel:
             s = r[:size + 4]
         self.x, self.thrust = s[:size], s[size:]
         self.t = self.t + dt
+
+    def step_tail(self, dt: float) -> tuple[int, list]:
+        """``(sub-steps, [h, decay(h/2), decay(h), lagged])`` of a step of ``dt`` [s]: how many
+        RK4 sub-steps of at most ``solver.h_max``, and the step kernels' inputs after the
+        commands, wind and force (the same for every step of this ``dt``)."""
+        tail = self._tails.get(dt)
+        if tail is None:
+            nsub = max(1, math.ceil(dt / self.params.solver.h_max - 1e-9))
+            h = dt / nsub
+            r = self.rotors
+            tail = self._tails[dt] = (nsub, [h, r.decay(0.5 * h), r.decay(h), 1.0 if r.tau_m > 0.0 else 0.0])
+        return tail
+
+    def c_kernels(self) -> dict | None:
+        """The step and output kernels as C functions, for a caller that makes the calls itself
+        (the FMU loader's fast path), or None when they run as Python or with a ``dynamics``
+        backend: ``{"step_free", "step_force", "outputs": ctypes function, "constants":
+        (chain, plant, rotor) ctypes arrays}``. Inputs and outputs are those of :meth:`step`:
+        the state ``x + thrust``, the inputs ``c`` (commands, wind, force, then
+        :meth:`step_tail`), a sub-step's result (the state, then speed, rate, distance, joint
+        rate and sum of squares, checked against ``MAX_*``), and :meth:`output_vector`."""
+        if self.dyn is not None:
+            return None
+        calls = [getattr(f, "c_call", None) for f in (self._step_free, self._step_force, self._outputs)]
+        if any(call is None for call in calls):
+            return None
+        constants = calls[0][1][2:5]
+        for call, n_args in zip(calls, (6, 6, 5)):  # the same constants in every kernel
+            if len(call[1]) != n_args or [list(b) for b in call[1][n_args - 4:n_args - 1]] != [list(b) for b in constants]:
+                return None
+        return {"step_free": calls[0][0], "step_force": calls[1][0], "outputs": calls[2][0], "constants": constants}
 
     def _check_state(self, x, t: float) -> None:
         L = self.layout

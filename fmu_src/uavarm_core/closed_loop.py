@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import copy
 import math
+from operator import itemgetter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -125,13 +126,16 @@ def run_loop(cfg: LoopConfig, progress=None) -> dict[str, np.ndarray]:
     rows = []
     error = None
     nu = 4 + ctrl.n
-    # The controller runs on flat float lists (its fast path): the plant's state outputs and
-    # the reference, name to name, as the FMU master connects them.
+    # Everything on flat float lists: the plant's state outputs and the reference, name to
+    # name, as the FMU master connects them.
+    names = plant.output_names
+    state_of = itemgetter(*(names.index(name) for name in STATE_NAMES))
+    ref_of, wind_of, f_ext_of = itemgetter(*_REF_AT), itemgetter(*_WIND_AT), itemgetter(*_FEXT_AT)
     for k in range(nsteps + 1):
         t = k * h
-        y = plant.outputs()
-        r = ref.sample_vector(t).tolist()
-        x = [y[name] for name in STATE_NAMES] + [r[i] for i in _REF_AT]
+        y = plant.output_vector()
+        r = ref.sample_list(t)
+        x = [*state_of(y), *ref_of(r)]
         try:
             out = ctrl.output_values(x)
         except ValueError as exc:
@@ -141,26 +145,27 @@ def run_loop(cfg: LoopConfig, progress=None) -> dict[str, np.ndarray]:
         if k == nsteps:
             break
         if cfg.full_tau:
-            meas = measurement_from_outputs(y)
+            meas = measurement_from_outputs(dict(zip(names, y)))
             rr = reference_from_sample(RefSample.from_vector(np.array(r)))
             lateral = paper_terms(cp, ctrl.chain, ctrl.fast, meas, rr, ctrl.theta_r).tau[:2]
             plant.dyn.force = (float(lateral[0]), float(lateral[1]))
         try:
-            plant.step(h, out[:nu], [r[i] for i in _WIND_AT], [r[i] for i in _FEXT_AT])
+            plant.step(h, out[:nu], wind_of(r), f_ext_of(r))
         except RuntimeError as exc:
             error = f"plant at t = {t:.6g} s: {exc}"
             break
         ctrl.advance_values(x, h)
         if progress is not None:
             progress(k + 1, nsteps)
-    return _collect(rows, error, nu)
+    return _collect(rows, error, nu, names)
 
 
-def _collect(rows, error, nu: int) -> dict:
+def _collect(rows, error, nu: int, names) -> dict:
     res = {"time": np.array([r[0] for r in rows])}
     if rows:
-        for name in rows[0][1]:
-            res[name] = np.array([r[1][name] for r in rows])
+        y = np.array([r[1] for r in rows]).T
+        for k, name in enumerate(names):
+            res[name] = np.ascontiguousarray(y[k])
         ref = RefSample.from_vector(np.array([r[2] for r in rows]).T)
         for fld in RefSample._fields:
             res[f"ref.{fld}"] = np.ascontiguousarray(getattr(ref, fld).T)

@@ -35,6 +35,12 @@ fmi2Discard, other refusals fmi2OK, with the same messages.
   message, until ``fmi2Reset`` or a restored FMU state.
 - numpy's floating-point warnings are switched off around the core's calls (``np.errstate``):
   results are checked for finiteness instead, and a host's stderr stays clean.
+
+Fast path. A slave with a ``FAST_BLOCK`` hands the loader a block (:class:`LawBlock`,
+:class:`PlantBlock`, :class:`RefBlock`) after a step or an initialization that succeeded, and
+the loader answers the plain calls from it without entering Python; every FMI method here
+begins with :meth:`CoreSlave._take_back`, which stops the loader and reads back what it
+changed. The layouts are the loader's (``build_fmu/native/uavarm_loader.c``, "The fast path").
 """
 import copy
 import ctypes
@@ -286,6 +292,15 @@ class PlantBlock(ctypes.Structure):
         ("t_model", _F64)]
 
 
+class RefBlock(ctypes.Structure):
+    """:class:`LawBlock` for the reference: the outputs of its next steps, sampled ahead."""
+
+    KIND = 3
+    _fields_ = _FAST_HEADER + [
+        ("n_y", _I32), ("n_rows", _I32), ("row", _I32), ("pad", _I32),
+        ("t0", _F64), ("times", _PTR), ("table", _PTR)]
+
+
 def c_address(function) -> int:
     """The address of a ctypes function, for a fast block."""
     return ctypes.cast(function, ctypes.c_void_p).value
@@ -395,6 +410,9 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
     # The fast block type of a slave that implements _fast_fill / _fast_pull (the loader may
     # then serve its plain calls), or None.
     FAST_BLOCK = None
+    # False for a slave whose step computes on floats only (no numpy): its floating-point
+    # errors are exceptions, and numpy's error state need not be switched for it.
+    NUMPY_IN_STEP = True
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -690,29 +708,30 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
     def do_step(self, current_time, step_size):
         self._take_back()
         try:
-            when = f"step from t = {fmt_time(current_time)} s by h = {step_size!r} s refused"
+            def refuse(why):
+                self._error(f"step from t = {fmt_time(current_time)} s by h = {step_size!r} s refused: {why}")
+                return False
+
             if self._failure is not None:
-                self._error(f"{when}: {self._failure}")
-                return False
+                return refuse(self._failure)
             if self._phase != "step":
-                hint = ("the instance is terminated (fmi2Reset to start again)" if self._phase == "terminated"
-                        else "call enterInitializationMode and exitInitializationMode first")
-                self._error(f"{when}: {hint}")
-                return False
+                return refuse("the instance is terminated (fmi2Reset to start again)" if self._phase == "terminated"
+                              else "call enterInitializationMode and exitInitializationMode first")
             if not (math.isfinite(step_size) and step_size > 0.0):
-                self._error(f"{when}: the step size must be positive and finite")
-                return False
+                return refuse("the step size must be positive and finite")
             expected = self._t_next
             if not (math.isfinite(current_time)
                     and abs(current_time - expected) <= TIME_TOLERANCE * max(1.0, abs(expected))):
-                self._error(f"{when}: currentCommunicationPoint must be the end of the last step, t = "
-                            f"{fmt_time(expected)} s (restore an FMU state to step from another time)")
-                return False
+                return refuse(f"currentCommunicationPoint must be the end of the last step, t = "
+                              f"{fmt_time(expected)} s (restore an FMU state to step from another time)")
             problem = self.input_problem(current_time)
             if problem is not None:
                 self._error(f"{problem}; step refused, state unchanged")
                 return False
-            with np.errstate(all="ignore"):
+            if self.NUMPY_IN_STEP:
+                with np.errstate(all="ignore"):
+                    done = bool(self._step(float(current_time), float(step_size)))
+            else:
                 done = bool(self._step(float(current_time), float(step_size)))
             if done:
                 self._t_next = float(current_time) + float(step_size)

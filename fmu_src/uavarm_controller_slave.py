@@ -23,6 +23,11 @@ The coordinated and decoupled laws run as one generated kernel call per step
 nor compiles; a parameter set of another model structure (a zero of the defaults made nonzero)
 makes the controller trace its law again, with a warning in the log. From the source tree (no
 ``kernels`` folder) the law is traced once per process.
+
+With the kit's loader, the plain calls (set the inputs, read the outputs, step) are answered
+by the loader, which calls the law's C kernel itself (``_fast_fill``, ``uavarm_boot.LawBlock``);
+every other call reaches this class, which first takes the inputs, the law's state and the
+time back (``_fast_pull``).
 """
 import copy
 import ctypes

@@ -9,6 +9,8 @@ them in ``resources/kernels/`` (compiled for linux64, plus their Python as the f
 that instantiation neither traces nor compiles; a parameter set of another chain structure (a
 zero of the default chain made nonzero) makes the plant trace its kernels again, with a warning
 in the log. From the source tree (no ``kernels`` folder) the kernels are traced once per process.
+With the kit's loader, the plain calls (set the inputs, read the outputs, step) are answered by
+the loader, which calls the kernels itself (``_fast_fill``, ``uavarm_boot.PlantBlock``).
 
 Errors never leave the slave (see ``uavarm_boot``; the statuses are those the kit's loader
 returns). A non-finite input, an input outside the envelope below, a step of more than

@@ -1,9 +1,9 @@
-"""Tier 2: the loader's fast path for the controller and the plant against their own Python.
+"""Tier 2: the loader's fast path for the three FMUs against their own Python.
 
 With the kit's loader, the controller and plant FMUs hand the loader their C kernels and
-buffers (``uavarm_boot.LawBlock``, ``PlantBlock``), and the loader serves the plain
-fmi2SetReal / fmi2GetReal / fmi2DoStep itself; anything else reaches Python, which takes the
-inputs, state and time back first. ``UAVARM_FAST_PATH=0`` switches the fast path off. The same call sequence, with the
+buffers (``uavarm_boot.LawBlock``, ``PlantBlock``), the reference the outputs of its next
+steps (``RefBlock``), and the loader serves the plain fmi2SetReal / fmi2GetReal / fmi2DoStep
+itself; anything else reaches Python, which takes the inputs, state and time back first. ``UAVARM_FAST_PATH=0`` switches the fast path off. The same call sequence, with the
 plain calls and every kind of refusal mixed, must then give the same statuses, the same
 values (bits), the same messages and the same FMU state with the fast path and without it.
 """
@@ -242,6 +242,58 @@ def test_the_plant_fast_path_gives_what_the_slave_gives(built_fmus):
     assert refused.count("step") >= 4 and set(refused) == {"step"}
 
 
+def _reference_scenario(d: _Driver) -> None:
+    """Steps over several refills of the rows sampled ahead, with every way out in between."""
+    t, h = 0.0, H
+    for k in range(700):
+        if k == 40:
+            d.step(t + 0.01)                          # not the end of the last step: refused
+        if k == 50:
+            d.step(t, 2 * h)                          # another step size: the slave steps
+            t += 2 * h
+            d.get(d.outputs)
+            continue
+        if k == 120:
+            d.get(["circle.radius", "ref.p.x"])       # a parameter: the slave answers
+        if k == 300:
+            d.seen.append(("state", d.state_bytes()))
+        if k == 400:                                  # an instant off the grid, within the
+            t += 1e-12                                # tolerance: sampled at t + h itself
+        d.step(t, h)
+        t += h
+        if k % 7 == 0 or k > 690:
+            d.get(d.outputs)
+    d.seen.append(("state", d.state_bytes()))
+
+
+def test_the_reference_fast_path_gives_what_the_slave_gives(built_fmus):
+    path = built_fmus["UAVARMReference"].path
+    runs = {}
+    for fast in (False, True):
+        os.environ["UAVARM_FAST_PATH"] = "1" if fast else "0"
+        try:
+            inst = open_fmu(path, "fast" if fast else "slow")
+            inst.fmu.setupExperiment(startTime=0.0)
+            inst.fmu.setInteger([inst.vr["scenario"]], [3])  # circle
+            inst.fmu.enterInitializationMode()
+            inst.fmu.exitInitializationMode()
+        finally:
+            os.environ.pop("UAVARM_FAST_PATH", None)
+        d = _Driver.__new__(_Driver)
+        d.inst, d.fmu, d.c, d.seen = inst, inst.fmu, inst.fmu.component, []
+        d.outputs, d.inputs, d.in_vr = inst.names("output"), [], None
+        try:
+            _reference_scenario(d)
+            runs[fast] = (d.seen, d.messages())
+        finally:
+            d.close()
+    slow, fast = runs[False], runs[True]
+    assert len(slow[0]) == len(fast[0])
+    for k, (a, b) in enumerate(zip(slow[0], fast[0])):
+        assert a == b, f"call {k}: {a[:2]} without the fast path, {b[:2]} with it"
+    assert slow[1] == fast[1] and len(slow[1]) == 1 and "currentCommunicationPoint" in slow[1][0][1]
+
+
 def test_a_restored_state_continues_on_the_fast_path(built_fmus):
     """setFMUstate in the middle of fast steps: both paths continue from the restored state."""
     path = built_fmus["UAVARMController"].path
@@ -281,7 +333,7 @@ inst.fmu.freeInstance()
 """
 
 
-@pytest.mark.parametrize("name", ["UAVARMController", "UAVARMPlant"])
+@pytest.mark.parametrize("name", ["UAVARMController", "UAVARMPlant", "UAVARMReference"])
 def test_the_loader_serves_plain_steps_without_python(built_fmus, name):
     """With the loader's trace on, the steps after the first are answered by the loader."""
     env = {**os.environ, "UAVARM_NATIVE_TRACE": "1"}
@@ -290,7 +342,8 @@ def test_the_loader_serves_plain_steps_without_python(built_fmus, name):
                            os.path.dirname(__file__)], env=env, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert "fast block attached" in proc.stderr
-    # The plant engages after its first step (the step size it serves), the controller before.
+    # The plant and the reference engage after their first step (the step size they serve),
+    # the controller at exitInitializationMode.
     assert proc.stderr.count("(fast)") >= 3, proc.stderr[-2000:]
 
 

@@ -731,7 +731,8 @@ static int check_serialized(const fmi2Byte *bytes, size_t n, char *why, size_t s
  *
  * A slave whose step is generated C (uavarm_core.codegen) can have its ordinary calls served
  * here, without entering Python: the controller (its law, one kernel: LawBlock) and the plant
- * (its RK4 sub-step and its outputs: PlantBlock). The slave (uavarm_boot.CoreSlave._engage)
+ * (its RK4 sub-step and its outputs: PlantBlock). The reference, which has no inputs, hands
+ * over the outputs of its next steps, sampled ahead on the grid of its step (RefBlock). The slave (uavarm_boot.CoreSlave._engage)
  * allocates the block and everything it points to, fills it from its own state and registers
  * it with uavarm_fast_attach, called from Python during a call the loader forwarded (so the
  * loader knows the instance). While ``engaged`` is 1 the loader owns the inputs, the state
@@ -751,13 +752,16 @@ static int check_serialized(const fmi2Byte *bytes, size_t n, char *why, size_t s
  *     at the end of the last step (within time_tol relative to max(1 s, |t|)). The controller
  *     needs its outputs as above and takes the kernel's advanced state; the plant needs every
  *     input finite and within its envelope, and every sub-step within the validity envelope
- *     the slave checks (else the whole step goes to Python, from the state before it).
+ *     the slave checks (else the whole step goes to Python, from the state before it). The
+ *     reference needs the next row of its table to be for the instant the slave would sample
+ *     (t + h, put on the grid t0 + k h when within 4 ulps of it, as the slave does).
  * The kernels are the ones Python calls, on the same values, so both paths give the same bits.
  */
 #define FAST_MAGIC 0x55464153u /* "UFAS" */
 #define FAST_VERSION 2
 #define FAST_LAW 1
 #define FAST_PLANT 2
+#define FAST_REFERENCE 3
 
 /* Layouts shared with uavarm_boot (ctypes LawBlock and PlantBlock): change both, and FAST_VERSION. */
 typedef struct FastBlock { /* the header of both */
@@ -822,6 +826,17 @@ typedef struct {
     double t_model;         /* s: the model's clock (its messages) */
 } PlantBlock;
 
+typedef struct {
+    FastBlock h;
+    int32_t n_y;            /* outputs */
+    int32_t n_rows;         /* rows of the table */
+    int32_t row;            /* the row of the current communication point */
+    int32_t pad;
+    double t0;              /* s: the grid's origin (the start time) */
+    const double *times;    /* [n_rows]: the sampling instant of each row */
+    const double *table;    /* [n_rows * n_y]: the outputs, row by row */
+} RefBlock;
+
 /* Register (or with NULL drop) the fast block of the instance whose call is being forwarded.
  * Returns 1 if registered, 0 if refused (no such call, or a block of another layout). */
 EXPORT int uavarm_fast_attach(void *block) {
@@ -838,6 +853,10 @@ EXPORT int uavarm_fast_attach(void *block) {
     } else if (b && b->kind == FAST_PLANT) {
         const PlantBlock *pb = block;
         if (!pb->step_free || !pb->step_force || !pb->outputs || pb->n_in <= 0 || pb->n_s <= 0 || pb->n_sub <= 0)
+            b = NULL;
+    } else if (b && b->kind == FAST_REFERENCE) {
+        const RefBlock *r = block;
+        if (!r->times || !r->table || r->n_y <= 0 || r->n_rows <= 0 || r->row < 0 || r->row >= r->n_rows)
             b = NULL;
     } else {
         b = NULL;
@@ -896,7 +915,11 @@ static int fast_set(FastBlock *b, const fmi2ValueReference vr[], size_t n, const
     for (size_t i = 0; i < n; i++)
         if (vr[i] >= (fmi2ValueReference)b->n_vr || b->in_at[vr[i]] < 0)
             return 0;
-    double *inputs = b->kind == FAST_LAW ? ((LawBlock *)b)->k_in : ((PlantBlock *)b)->c;
+    if (n == 0)
+        return 1;
+    double *inputs = b->kind == FAST_LAW ? ((LawBlock *)b)->k_in : b->kind == FAST_PLANT ? ((PlantBlock *)b)->c : NULL;
+    if (!inputs)
+        return 0;
     for (size_t i = 0; i < n; i++) {
         double *slot = inputs + b->in_at[vr[i]];
         if (memcmp(slot, &v[i], sizeof(double)) != 0) { /* the bits: -0.0 and NaNs count */
@@ -920,9 +943,12 @@ static int fast_get(FastBlock *b, const fmi2ValueReference vr[], size_t n, fmi2R
         if (!law_outputs((LawBlock *)b))
             return 0;
         y = ((LawBlock *)b)->y_last;
-    } else {
+    } else if (b->kind == FAST_PLANT) {
         plant_outputs((PlantBlock *)b);
         y = ((PlantBlock *)b)->y;
+    } else {
+        const RefBlock *r = (const RefBlock *)b;
+        y = r->table + (size_t)r->row * (size_t)r->n_y;
     }
     for (size_t i = 0; i < n; i++)
         v[i] = y[b->y_at[vr[i]]];
@@ -959,11 +985,29 @@ static int plant_step(PlantBlock *b) {
     return 1;
 }
 
+/* The reference's next row, if it is for the instant the slave samples after a step from t. */
+static int reference_step(RefBlock *b, double t, double h) {
+    if (b->row + 1 >= b->n_rows)
+        return 0;
+    double t_next = t + h;
+    double on_grid = b->t0 + nearbyint((t_next - b->t0) / h) * h; /* Python's round(): half to even */
+    double a = fabs(t_next);
+    if (fabs(on_grid - t_next) <= 4.0 * (nextafter(a, INFINITY) - a)) /* 4 * math.ulp(t_next) */
+        t_next = on_grid;
+    if (memcmp(&t_next, &b->times[b->row + 1], sizeof(double)) != 0)
+        return 0;
+    b->row += 1;
+    return 1;
+}
+
 static int fast_step(FastBlock *b, double t, double h) {
     if (!(isfinite(h) && h > 0.0 && h == b->dt && isfinite(t)) ||
         !(fabs(t - b->t_next) <= b->time_tol * fmax(1.0, fabs(b->t_next))))
         return 0;
-    if (!(b->kind == FAST_LAW ? law_step((LawBlock *)b) : plant_step((PlantBlock *)b)))
+    int done = b->kind == FAST_LAW     ? law_step((LawBlock *)b)
+               : b->kind == FAST_PLANT ? plant_step((PlantBlock *)b)
+                                       : reference_step((RefBlock *)b, t, h);
+    if (!done)
         return 0;
     b->t_next = t + h;
     b->served = 1;

@@ -571,9 +571,12 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
             block.served = 0
             try:
                 self._fast_pull(block)
-            except Exception as exc:  # the slave's view could not be rebuilt: stop serving
-                self._fast = None
+            except Exception as exc:  # what the loader computed is lost: the instance cannot go on
+                # (the block stays allocated: the loader keeps its address until fmi2FreeInstance)
+                self.FAST_BLOCK = None
                 self._internal("taking back the fast path", exc)
+                self._failure = (f"{self.modelName}: the state the loader's fast path computed could not "
+                                 f"be taken back ({type(exc).__name__}: {exc})")
 
     def _engage(self):
         """Let the loader serve the next plain calls, if the slave can be served (after a step
@@ -589,15 +592,22 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
                     return
                 kind = self.FAST_BLOCK
                 block = kind(magic=FAST_MAGIC, version=FAST_VERSION, kind=kind.KIND)
-                if not self._fill_block(block) or not attach(ctypes.addressof(block)):
+                if not self._fill_block(block):
+                    return
+                if not attach(ctypes.addressof(block)):  # a loader of another layout
+                    self.FAST_BLOCK = None
                     return
                 self._fast = block
             elif not self._fill_block(block):
                 return
             block.served = 0
             block.engaged = 1
-        except Exception as exc:  # never in the way of the slow path
-            self._internal("engaging the fast path", exc)
+        except Exception as exc:  # never in the way of the slave's own answers
+            self.FAST_BLOCK = None
+            if self._fast is not None:
+                self._fast.engaged = 0
+            self._warning(f"{self.modelName}: the loader's fast path is off for this instance "
+                          f"({type(exc).__name__}: {exc}); every call is answered by the slave")
 
     def _fill_block(self, block):
         """The header of ``block`` (value-reference tables, time), then :meth:`_fast_fill`."""

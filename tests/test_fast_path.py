@@ -374,3 +374,54 @@ def test_fmpy_raises_nothing_on_the_fast_path(built_fmus):
         finally:
             d.close()
     assert got[False] == got[True]
+
+
+def _slave_class(inst):
+    """The slave class an opened FMU instance runs (its build-unique module in this process)."""
+    with open(inst.unzip_dir / "resources" / "slavemodule.txt") as f:
+        module = sys.modules[f.read().strip()]
+    return next(v for v in vars(module).values() if isinstance(v, type) and v.__module__ == module.__name__
+                and hasattr(v, "FAST_BLOCK") and v.__name__.startswith("UAVARM"))
+
+
+def test_a_fast_path_that_cannot_engage_leaves_the_slave_answering(built_fmus, monkeypatch):
+    inst = open_fmu(built_fmus["UAVARMController"].path, "no_engage")
+    try:
+        def broken(self, block):
+            raise RuntimeError("no block today")
+
+        monkeypatch.setattr(_slave_class(inst), "_fast_fill", broken)
+        inst.fmu.setupExperiment(startTime=0.0)
+        inst.fmu.enterInitializationMode()
+        code = inst.fmu.dll.fmi2ExitInitializationMode(inst.fmu.component)
+        assert code == WARNING
+        assert "fast path is off for this instance (RuntimeError: no block today)" in inst.log_text(WARNING)
+        for k in range(5):  # the slave steps by itself
+            inst.fmu.setReal([inst.vr[n] for n in CONTROLLER_INPUTS], _inputs(k))
+            assert inst.fmu.dll.fmi2DoStep(inst.fmu.component, k * H, H, 1) == OK
+    finally:
+        inst.fmu.freeInstance()
+        shutil.rmtree(inst.unzip_dir, ignore_errors=True)
+
+
+def test_a_state_that_cannot_be_taken_back_fails_the_instance(built_fmus, monkeypatch):
+    inst = open_fmu(built_fmus["UAVARMController"].path, "no_pull")
+    try:
+        inst.initialize()
+        for k in range(3):  # served by the loader
+            inst.fmu.setReal([inst.vr[n] for n in CONTROLLER_INPUTS], _inputs(k))
+            inst.fmu.doStep(k * H, H)
+
+        def broken(self, block):
+            raise RuntimeError("lost")
+
+        monkeypatch.setattr(_slave_class(inst), "_fast_pull", broken)
+        vr = (fmi2ValueReference * 1)(inst.vr["coord.pos_kp"])
+        value = (fmi2Real * 1)()
+        assert inst.fmu.dll.fmi2GetReal(inst.fmu.component, vr, 1, value) == ERROR  # reaches Python
+        assert "internal error in taking back the fast path: RuntimeError: lost" in inst.log_text(ERROR)
+        assert inst.fmu.dll.fmi2DoStep(inst.fmu.component, 3 * H, H, 1) == ERROR
+        assert "could not be taken back" in inst.messages[-1][1]
+    finally:
+        inst.fmu.freeInstance()
+        shutil.rmtree(inst.unzip_dir, ignore_errors=True)

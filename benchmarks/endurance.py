@@ -118,8 +118,7 @@ def one_cycle(units: dict, k: int) -> list[float]:
             try:
                 fmu.terminate()
             finally:
-                fmu.freeInstance()
-                fmu.freeLibrary()
+                fmu.freeInstance()  # FMPy's: it also unloads the library
 
 
 def bench_cycles(dist: Path, n: int, aba: float) -> None:

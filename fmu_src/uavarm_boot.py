@@ -306,32 +306,39 @@ def c_address(function) -> int:
     return ctypes.cast(function, ctypes.c_void_p).value
 
 
-_LOADERS = {}  # loader path -> its uavarm_fast_attach, or None (not the kit's loader)
-
-
-def fast_attach_function(resources, model_identifier):
-    """The ``uavarm_fast_attach`` of the kit's loader that runs this instance, or None.
+def fast_attach(resources, model_identifier, block) -> bool:
+    """Register ``block`` with the kit's loader that runs this instance; False if there is none.
 
     The loader is ``binaries/linux64/<model identifier>.so`` beside the instance's
-    ``resources`` folder, already loaded by the host (``ctypes`` gets the same library).
-    There is none in a slave run from its sources, without the loader (``UAVARM_NATIVE_LOADER=0``
-    at build time, or not on Linux), or with ``UAVARM_FAST_PATH=0`` in the environment.
+    ``resources`` folder, loaded by the host. It is looked up with ``RTLD_NOLOAD`` and released
+    at once: the slave keeps no reference to it, so the host alone decides when it is unloaded
+    (and a host that unloads it and loads it again elsewhere is no danger). There is no loader
+    in a slave run from its sources, without the loader (``UAVARM_NATIVE_LOADER=0`` at build
+    time, or not on Linux), or with ``UAVARM_FAST_PATH=0`` in the environment.
     """
     if os.environ.get("UAVARM_FAST_PATH", "1") == "0" or not resources or not sys.platform.startswith("linux"):
-        return None
+        return False
     path = Path(resources).parent / "binaries" / "linux64" / f"{model_identifier}.so"
-    key = str(path)
-    if key not in _LOADERS:
+    if not path.is_file():
+        return False
+    try:
+        lib = ctypes.CDLL(str(path), mode=os.RTLD_NOLOAD | os.RTLD_LAZY)
+    except OSError:  # not loaded: this instance does not run through that file
+        return False
+    try:
+        attach = lib.uavarm_fast_attach
+    except AttributeError:  # not the kit's loader (pythonfmu's own binary)
         attach = None
-        if path.is_file():
-            try:
-                attach = ctypes.CDLL(key).uavarm_fast_attach
-                attach.restype = ctypes.c_int
-                attach.argtypes = [ctypes.c_void_p]
-            except (OSError, AttributeError):  # not the kit's loader (pythonfmu's own binary)
-                attach = None
-        _LOADERS[key] = attach
-    return _LOADERS[key]
+    try:
+        if attach is None:
+            return False
+        attach.restype = ctypes.c_int
+        attach.argtypes = [ctypes.c_void_p]
+        return bool(attach(ctypes.addressof(block)))
+    finally:
+        import _ctypes
+
+        _ctypes.dlclose(lib._handle)  # the reference RTLD_NOLOAD took
 
 
 # ---------------------------------------------------------------------------------------------
@@ -586,16 +593,12 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
         try:
             block = self._fast
             if block is None:
-                attach = fast_attach_function(self.resources, type(self).__name__)
-                if attach is None:
-                    self.FAST_BLOCK = None  # for this instance: no loader to serve it
-                    return
                 kind = self.FAST_BLOCK
                 block = kind(magic=FAST_MAGIC, version=FAST_VERSION, kind=kind.KIND)
                 if not self._fill_block(block):
                     return
-                if not attach(ctypes.addressof(block)):  # a loader of another layout
-                    self.FAST_BLOCK = None
+                if not fast_attach(self.resources, type(self).__name__, block):
+                    self.FAST_BLOCK = None  # for this instance: no loader (of this layout) to serve it
                     return
                 self._fast = block
             elif not self._fill_block(block):

@@ -425,3 +425,22 @@ def test_a_state_that_cannot_be_taken_back_fails_the_instance(built_fmus, monkey
     finally:
         inst.fmu.freeInstance()
         shutil.rmtree(inst.unzip_dir, ignore_errors=True)
+
+
+@pytest.mark.parametrize("name", ["UAVARMController", "UAVARMPlant", "UAVARMReference"])
+def test_the_slave_keeps_no_hold_on_the_loader(built_fmus, name):
+    """The host alone decides when the loader is unloaded: a slave that kept it loaded (and
+    kept a pointer into it) would crash a host that unloads it and loads it again elsewhere."""
+    for round_ in range(2):  # loaded again after it was unloaded: the fast path works again
+        inst = open_fmu(built_fmus[name].path, f"hold{round_}")
+        so = str(inst.unzip_dir / "binaries" / "linux64" / f"{name}.so")
+        try:
+            inst.initialize()
+            for k in range(3):
+                inst.fmu.doStep(k * H, H)
+            assert any(so in line for line in open("/proc/self/maps"))
+            inst.fmu.terminate()
+        finally:
+            inst.fmu.freeInstance()  # FMPy's: it also unloads the library
+        assert not any(so in line for line in open("/proc/self/maps")), f"{so} is still loaded"
+        shutil.rmtree(inst.unzip_dir, ignore_errors=True)

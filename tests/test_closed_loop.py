@@ -127,3 +127,15 @@ def test_hover_is_an_equilibrium_of_the_closed_loop():
     assert np.max(res["err.pos"]) < 1e-9
     assert np.max(res["err.att"]) < 1e-9
     assert np.allclose(res["u"][:, 0], PlantParams().body.m * 9.81 + (0.15 + 0.10) * 9.81)
+
+
+def test_a_waypoint_run_lasts_as_long_as_its_file(tmp_path):
+    """As through the FMUs (cosim.scenarios.scenario_run): the last waypoint, plus the hold."""
+    from uavarm.core.reference import WAYPOINT_HOLD
+
+    path = tmp_path / "short.csv"
+    path.write_text("t,x,y,z,phi,theta,psi\n0.0,0,0,0.55,0,0,0\n1.5,0.1,0,0.6,0,0,0\n", encoding="utf-8")
+    res = run_loop(LoopConfig(scenario="waypoints", reference_set={"waypoints.file": str(path)}))
+    assert res["error"] is None
+    assert res["time"][-1] == pytest.approx(1.5 + WAYPOINT_HOLD, abs=1e-12)
+    assert abs(res["ee.p.x"][-1] - 0.1) < 0.01  # at the last waypoint

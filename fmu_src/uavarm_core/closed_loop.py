@@ -18,7 +18,8 @@ from .controller import Controller, ControllerParams, Measurement, Reference
 from .params import PlantParams
 from .paramtools import set_param
 from .plant import PlantModel
-from .reference import REF_OUTPUTS, RefSample, ReferenceGenerator, ReferenceParams, get_scenario
+from .reference import (REF_OUTPUTS, WAYPOINT_HOLD, RefSample, ReferenceGenerator, ReferenceParams,
+                        get_scenario)
 from .rotation import euler_to_rot, so3_log
 from .signals import REF_NAMES, STATE_NAMES
 
@@ -120,7 +121,9 @@ def run_loop(cfg: LoopConfig, progress=None) -> dict[str, np.ndarray]:
         if cp.mode != 1:
             raise ValueError(f"full_tau applies the paper law's tau: it needs mode 1, not {cp.mode}")
         plant.dyn = LateralForceDynamics(plant.dyn)
-    t_end = sc.t_end if cfg.t_end is None else cfg.t_end
+    t_end = cfg.t_end
+    if t_end is None:  # the scenario's; a waypoint run lasts as long as its file, plus the hold
+        t_end = sc.t_end if ref.waypoints is None else float(ref.waypoints.t[-1]) + WAYPOINT_HOLD
     h = cfg.step
     nsteps = int(round(t_end / h))
     rows = []

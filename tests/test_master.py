@@ -2,10 +2,8 @@
 from __future__ import annotations
 
 import csv
-import glob
 import math
 import os
-import tempfile
 
 import numpy as np
 import pytest
@@ -38,8 +36,21 @@ def test_algebraic_loop_is_reported_as_such():
         exchange_plan(inst, conns)
 
 
-def _tmp_dirs():
-    return set(glob.glob(os.path.join(tempfile.gettempdir(), "tmp*")))
+@pytest.fixture
+def extracted(monkeypatch):
+    """The folders the master extracts FMUs into, recorded as it makes them (other processes'
+    temporary folders do not count)."""
+    import uavarm.cosim.master as master_module
+
+    made = []
+    real = master_module.extract
+
+    def recording(*args, **kwargs):
+        made.append(real(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(master_module, "extract", recording)
+    return made
 
 
 def _closed_pair(dist, **kw):
@@ -66,14 +77,13 @@ def test_hover_pair_runs_and_streams_csv(dist, tmp_path):
     assert float(rows[-1][0]) == pytest.approx(0.2)
 
 
-def test_failing_step_keeps_results_and_names_fmu_call_time(dist, tmp_path):
+def test_failing_step_keeps_results_and_names_fmu_call_time(dist, tmp_path, extracted):
     """A reference pitch near the Euler singularity from t = 0.05 s: the controller refuses."""
     cfg = _closed_pair(dist, stop_time=0.2, step=1e-3, csv=tmp_path / "fail.csv")
     theta = next(s for s in cfg.inputs if s.target == "controller.ref.euler.theta")
     theta.time = np.array([0.0, 0.05, 1.0])
     theta.values = np.array([0.0, 1.55, 1.55])
     theta.interpolation = "hold"
-    before = _tmp_dirs()
     res = Master(cfg).run()
     assert not res.ok
     err = res.error
@@ -87,7 +97,7 @@ def test_failing_step_keeps_results_and_names_fmu_call_time(dist, tmp_path):
     assert len(res.data) == 51
     with open(tmp_path / "fail.csv") as f:
         assert len(list(csv.reader(f))) == 52
-    assert _tmp_dirs() <= before  # every extracted FMU folder was removed
+    assert len(extracted) == 2 and not any(os.path.exists(d) for d in extracted)  # every extracted FMU folder was removed
 
 
 def test_bad_parameter_is_reported_at_the_first_step(dist):

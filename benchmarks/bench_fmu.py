@@ -85,11 +85,14 @@ class Table:
         self._last = aba()
 
     def add(self, quantity: str, us: float, note: str = "", unit: bool = False,
-            part: bool = False) -> None:
+            part: bool = False, aba_us: float | None = None) -> None:
         """One row; ``unit``: the row is aba itself (1 by definition); ``part``: a share of the
-        row before, measured in the same run, so in the same unit."""
+        row before, measured in the same run, so in the same unit; ``aba_us``: the unit was
+        timed elsewhere (in the process that measured the row)."""
         if part:
             aba_us = self.rows[-1].aba_us
+        elif aba_us is not None:
+            self._last = self.aba()
         else:
             before, self._last = self._last, self.aba()
             aba_us = us if unit else 0.5 * (before + self._last)
@@ -238,7 +241,16 @@ fmu.instantiate()
 fmu.setupExperiment(startTime=0.0)
 fmu.enterInitializationMode()
 fmu.exitInitializationMode()
-print(time.thread_time() - t0)
+took = time.thread_time() - t0
+# The unit, timed afterwards in this process (importing Pinocchio first would load modules the
+# FMU then finds loaded): the ratio compares as the other rows do.
+sys.path.insert(0, sys.argv[2])
+import timeit
+from tests_oracle import aba_call
+aba = aba_call()
+timer = timeit.Timer(aba, timer=time.thread_time)
+number = max(1, int(timer.autorange()[0] * 0.1 / max(timer.autorange()[1], 1e-9)))
+print(took, min(timer.repeat(repeat=5, number=number)) / number)
 """
 
 
@@ -246,16 +258,21 @@ def bench_instantiate(dist: Path, table: Table, repeat: int = 3) -> None:
     """Each FMU in a fresh process (what a user's run pays), and again in this process."""
     import subprocess
 
+    here = str(Path(__file__).resolve().parent)
     for name in FMUS:
         path = dist / f"{name}.fmu"
-        cold = [float(subprocess.run([sys.executable, "-c", _INSTANTIATE, str(path)], check=True,
-                                     capture_output=True, text=True).stdout.split()[-1])
-                for _ in range(repeat)]
+        cold = []  # (seconds, aba seconds) of each fresh process
+        for _ in range(repeat):
+            out = subprocess.run([sys.executable, "-c", _INSTANTIATE, str(path), here], check=True,
+                                 capture_output=True, text=True).stdout.split()
+            cold.append((float(out[-2]), float(out[-1])))
+        took, aba = min(cold, key=lambda c: c[0] / c[1])  # the best in aba units
         inst = Opened(path)
         warm = inst.initialize()
         inst.close()
-        table.add(f"{name}: instantiate to end of `exitInitializationMode`", 1e6 * min(cold),
-                  f"(fresh process, best of {repeat}; {warm * 1e3:.0f} ms once its code is loaded)")
+        table.add(f"{name}: instantiate to end of `exitInitializationMode`", 1e6 * took,
+                  f"(fresh process, best of {repeat}, aba timed in that process; {warm * 1e3:.0f} ms "
+                  "once its code is loaded)", aba_us=1e6 * aba)
 
 
 def bench_cosim(dist: Path, t_end: float, table: Table) -> None:

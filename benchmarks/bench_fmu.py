@@ -386,8 +386,8 @@ def main(argv=None) -> int:
     bench_joints(table)
     units = [r.aba_us for r in table.rows]
     table.notes.insert(0, f"CPU time of the benchmark's thread; aba units = us / aba, with aba timed "
-                          f"just before and after each row ({min(units):.2f} to {max(units):.2f} us in "
-                          f"this run).")
+                          f"just before and after each row, for an instantiation in the fresh process "
+                          f"that measured it ({min(units):.2f} to {max(units):.2f} us in this run).")
     text = table.markdown()
     print()
     print(text)

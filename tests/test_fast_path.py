@@ -52,13 +52,13 @@ def _bits(values) -> bytes:
 
 
 class _Driver:
-    """One controller instance driven through the loader's functions, recording what it saw."""
+    """One FMU instance driven through the loader's functions, recording what it saw."""
 
-    def __init__(self, path, fast: bool, inputs=CONTROLLER_INPUTS):
+    def __init__(self, path, fast: bool, inputs=CONTROLLER_INPUTS, params=None):
         os.environ["UAVARM_FAST_PATH"] = "1" if fast else "0"
         try:
             self.inst = open_fmu(path, "fast" if fast else "slow")
-            self.inst.initialize()
+            self.inst.initialize(params)
         finally:
             os.environ.pop("UAVARM_FAST_PATH", None)
         self.fmu, self.c = self.inst.fmu, self.inst.fmu.component
@@ -96,6 +96,25 @@ class _Driver:
     def close(self):
         self.inst.fmu.freeInstance()
         shutil.rmtree(self.inst.unzip_dir, ignore_errors=True)
+
+
+def _both_ways(path, scenario, **driver):
+    """``scenario(driver)`` on an instance without the fast path and on one with it: the same
+    calls, statuses, values, states and messages. Returns the first run's (calls, messages)."""
+    runs = {}
+    for fast in (False, True):
+        d = _Driver(path, fast, **driver)
+        try:
+            scenario(d)
+            runs[fast] = (d.seen, d.messages())
+        finally:
+            d.close()
+    slow, fast = runs[False], runs[True]
+    assert len(slow[0]) == len(fast[0])
+    for k, (a, b) in enumerate(zip(slow[0], fast[0])):
+        assert a == b, f"call {k}: {a[:2]} without the fast path, {b[:2]} with it"
+    assert slow[1] == fast[1]
+    return slow
 
 
 def _scenario(d: _Driver) -> None:
@@ -149,20 +168,7 @@ def _scenario(d: _Driver) -> None:
 
 
 def test_the_fast_path_gives_what_the_slave_gives(built_fmus):
-    path = built_fmus["UAVARMController"].path
-    runs = {}
-    for fast in (False, True):
-        d = _Driver(path, fast)
-        try:
-            _scenario(d)
-            runs[fast] = (d.seen, d.messages())
-        finally:
-            d.close()
-    slow, fast = runs[False], runs[True]
-    assert len(slow[0]) == len(fast[0])
-    for k, (a, b) in enumerate(zip(slow[0], fast[0])):
-        assert a == b, f"call {k}: {a[:2]} without the fast path, {b[:2]} with it"
-    assert slow[1] == fast[1]
+    slow = _both_ways(built_fmus["UAVARMController"].path, _scenario)
     # The sequence did meet the refusals it was written for: a held output and a refused step
     # outside the envelope, a refused step on a NaN and on a wrong time, a held output on a
     # quaternion that is not one; every other call fmi2OK.
@@ -220,20 +226,7 @@ def _plant_scenario(d: _Driver) -> None:
 
 
 def test_the_plant_fast_path_gives_what_the_slave_gives(built_fmus):
-    path = built_fmus["UAVARMPlant"].path
-    runs = {}
-    for fast in (False, True):
-        d = _Driver(path, fast, PLANT_INPUTS)
-        try:
-            _plant_scenario(d)
-            runs[fast] = (d.seen, d.messages())
-        finally:
-            d.close()
-    slow, fast = runs[False], runs[True]
-    assert len(slow[0]) == len(fast[0])
-    for k, (a, b) in enumerate(zip(slow[0], fast[0])):
-        assert a == b, f"call {k}: {a[:2]} without the fast path, {b[:2]} with it"
-    assert slow[1] == fast[1]
+    slow = _both_ways(built_fmus["UAVARMPlant"].path, _plant_scenario, inputs=PLANT_INPUTS)
     texts = [m for _, m in slow[1]]
     assert [t.split(" ")[1] for t in texts[:2]] == ["u.f", "wind.y"]
     assert "currentCommunicationPoint" in texts[2]
@@ -267,57 +260,31 @@ def _reference_scenario(d: _Driver) -> None:
 
 
 def test_the_reference_fast_path_gives_what_the_slave_gives(built_fmus):
-    path = built_fmus["UAVARMReference"].path
-    runs = {}
-    for fast in (False, True):
-        os.environ["UAVARM_FAST_PATH"] = "1" if fast else "0"
-        try:
-            inst = open_fmu(path, "fast" if fast else "slow")
-            inst.fmu.setupExperiment(startTime=0.0)
-            inst.fmu.setInteger([inst.vr["scenario"]], [3])  # circle
-            inst.fmu.enterInitializationMode()
-            inst.fmu.exitInitializationMode()
-        finally:
-            os.environ.pop("UAVARM_FAST_PATH", None)
-        d = _Driver.__new__(_Driver)
-        d.inst, d.fmu, d.c, d.seen = inst, inst.fmu, inst.fmu.component, []
-        d.outputs, d.inputs, d.in_vr = inst.names("output"), [], None
-        try:
-            _reference_scenario(d)
-            runs[fast] = (d.seen, d.messages())
-        finally:
-            d.close()
-    slow, fast = runs[False], runs[True]
-    assert len(slow[0]) == len(fast[0])
-    for k, (a, b) in enumerate(zip(slow[0], fast[0])):
-        assert a == b, f"call {k}: {a[:2]} without the fast path, {b[:2]} with it"
-    assert slow[1] == fast[1] and len(slow[1]) == 1 and "currentCommunicationPoint" in slow[1][0][1]
+    slow = _both_ways(built_fmus["UAVARMReference"].path, _reference_scenario, inputs=[],
+                      params={"scenario": 3})  # circle
+    assert len(slow[1]) == 1 and "currentCommunicationPoint" in slow[1][0][1]
+
+
+def _restore_scenario(d: _Driver) -> None:
+    for k in range(10):
+        d.set(_inputs(k))
+        d.step(k * H)
+    saved = d.fmu.getFMUstate()
+    for k in range(10, 20):
+        d.set(_inputs(k))
+        d.step(k * H)
+    d.fmu.setFMUstate(saved)
+    d.fmu.freeFMUstate(saved)
+    for k in range(10, 25):
+        d.set(_inputs(k))
+        d.get(U_NAMES)
+        d.step(k * H)
+    d.seen.append(("state", d.state_bytes()))
 
 
 def test_a_restored_state_continues_on_the_fast_path(built_fmus):
     """setFMUstate in the middle of fast steps: both paths continue from the restored state."""
-    path = built_fmus["UAVARMController"].path
-    finals = {}
-    for fast in (False, True):
-        d = _Driver(path, fast)
-        try:
-            for k in range(10):
-                d.set(_inputs(k))
-                d.step(k * H)
-            saved = d.fmu.getFMUstate()
-            for k in range(10, 20):
-                d.set(_inputs(k))
-                d.step(k * H)
-            d.fmu.setFMUstate(saved)
-            d.fmu.freeFMUstate(saved)
-            for k in range(10, 25):
-                d.set(_inputs(k))
-                d.get(U_NAMES)
-                d.step(k * H)
-            finals[fast] = (d.seen, d.state_bytes())
-        finally:
-            d.close()
-    assert finals[False] == finals[True]
+    _both_ways(built_fmus["UAVARMController"].path, _restore_scenario)
 
 
 _TRACE = """
@@ -355,25 +322,20 @@ def test_the_fast_path_can_be_switched_off(built_fmus):
     assert "fast block" not in proc.stderr and "(fast)" not in proc.stderr
 
 
+def _fmpy_scenario(d: _Driver) -> None:
+    """FMPy's own wrappers, which raise on a status worse than fmi2Warning."""
+    for k in range(20):
+        d.fmu.setReal(list(d.in_vr), _inputs(k))
+        try:
+            d.seen.append(("get", _bits(d.fmu.getReal([d.inst.vr[n] for n in U_NAMES]))))
+            d.fmu.doStep(k * H, H)
+        except FMICallException as exc:  # pragma: no cover - the failure says it
+            pytest.fail(f"step {k}: {exc}")
+
+
 def test_fmpy_raises_nothing_on_the_fast_path(built_fmus):
     """FMPy's own wrappers over a fast instance: statuses OK, values those of the slow one."""
-    path = built_fmus["UAVARMController"].path
-    got = {}
-    for fast in (False, True):
-        d = _Driver(path, fast)
-        try:
-            rows = []
-            for k in range(20):
-                d.fmu.setReal(list(d.in_vr), _inputs(k))
-                try:
-                    rows.append(d.fmu.getReal([d.inst.vr[n] for n in U_NAMES]))
-                    d.fmu.doStep(k * H, H)
-                except FMICallException as exc:  # pragma: no cover - the assertion below says it
-                    pytest.fail(f"step {k}: {exc}")
-            got[fast] = rows
-        finally:
-            d.close()
-    assert got[False] == got[True]
+    _both_ways(built_fmus["UAVARMController"].path, _fmpy_scenario)
 
 
 def _slave_class(inst):

@@ -42,6 +42,8 @@ the loader answers the plain calls from it without entering Python; every FMI me
 begins with :meth:`CoreSlave._take_back`, which stops the loader and reads back what it
 changed. The layouts are the loader's (``build_fmu/native/uavarm_loader.c``, "The fast path").
 """
+import _ctypes
+import contextlib
 import copy
 import ctypes
 import importlib
@@ -326,18 +328,13 @@ def fast_attach(resources, model_identifier, block) -> bool:
     except OSError:  # not loaded: this instance does not run through that file
         return False
     try:
-        attach = lib.uavarm_fast_attach
-    except AttributeError:  # not the kit's loader (pythonfmu's own binary)
-        attach = None
-    try:
+        attach = getattr(lib, "uavarm_fast_attach", None)  # None: pythonfmu's own binary
         if attach is None:
             return False
         attach.restype = ctypes.c_int
         attach.argtypes = [ctypes.c_void_p]
         return bool(attach(ctypes.addressof(block)))
     finally:
-        import _ctypes
-
         _ctypes.dlclose(lib._handle)  # the reference RTLD_NOLOAD took
 
 
@@ -346,6 +343,7 @@ def fast_attach(resources, model_identifier, block) -> bool:
 # ---------------------------------------------------------------------------------------------
 
 _TYPES = {"Real": Real, "Integer": Integer, "String": String}
+_NO_CONTEXT = contextlib.nullcontext()
 _NAN = float("nan")
 _UNKNOWN = object()  # non_finite_input not yet computed for the current inputs
 _PLANS = 256  # distinct value-reference lists whose table lookups a slave keeps
@@ -530,9 +528,14 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
         # Outputs are cached on the inputs: any change of the bits (even 0.0 -> -0.0) counts.
         if not (value == old and math.copysign(1.0, value) == math.copysign(1.0, old)):
             self._inputs[name] = value
-            self._non_finite = _UNKNOWN
-            self._in_envelope = False
-            self._invalidate()
+            self._inputs_changed()
+
+    def _inputs_changed(self):
+        """Forget what was derived from the inputs: the checks' caches, and (``_invalidate``)
+        the outputs."""
+        self._non_finite = _UNKNOWN
+        self._in_envelope = False
+        self._invalidate()
 
     def param_values(self):
         """``{name: value}`` of the current parameters."""
@@ -741,10 +744,7 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
             if problem is not None:
                 self._error(f"{problem}; step refused, state unchanged")
                 return False
-            if self.NUMPY_IN_STEP:
-                with np.errstate(all="ignore"):
-                    done = bool(self._step(float(current_time), float(step_size)))
-            else:
+            with np.errstate(all="ignore") if self.NUMPY_IN_STEP else _NO_CONTEXT:
                 done = bool(self._step(float(current_time), float(step_size)))
             if done:
                 self._t_next = float(current_time) + float(step_size)
@@ -851,13 +851,11 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
                        for a, b in zip(new, old)):
                 return
         inputs.update(zip(targets, new))
-        self._non_finite = _UNKNOWN
-        self._in_envelope = False
         self._invalidate_after_set()
 
     def _invalidate_after_set(self):
         try:
-            self._invalidate()
+            self._inputs_changed()
         except Exception as exc:
             self._internal("set Real (invalidating the outputs)", exc)
 
@@ -938,14 +936,12 @@ class CoreSlave(Fmi2Slave, metaclass=_DefinedOnce):
             raise ValueError(f"phase {phase!r}")
         self.params = params
         self._inputs = inputs
-        self._non_finite = _UNKNOWN
-        self._in_envelope = False
         self._failure = state["failure"]
         self._initialized = bool(state["initialized"])
         self._phase = phase
         self._t0 = float(state["t0"])
         self._t_next = None if state["t_next"] is None else float(state["t_next"])
-        self._invalidate()
+        self._inputs_changed()
         with np.errstate(all="ignore"):
             self._restore(copy.deepcopy(state["core"]))
 

@@ -268,10 +268,7 @@ class UAVARMController(boot.CoreSlave):
         n, S = block.n_in, block.n_state
         values = x_buf[:n + S]
         self._inputs.update(zip(self._input_names, values[:n]))
-        self._non_finite = boot._UNKNOWN
-        self._in_envelope = False
-        self._x = None
-        self._y = None
+        self._inputs_changed()
         self._ctrl.set_state_vector(values[n:])
         self._t_next = self._t = block.t_next
         if block.y_last_valid:

@@ -205,8 +205,7 @@ class UAVARMPlant(boot.CoreSlave):
         bound, c, s, work, res, y = self._fast_static
         n_in, size = block.n_in, self._model.layout.size
         self._inputs.update(zip(self._fast_input_order(), c[:n_in]))
-        self._non_finite = boot._UNKNOWN
-        self._in_envelope = False
+        self._inputs_changed()
         state = s[:block.n_s]
         self._model.x, self._model.thrust, self._model.t = state[:size], state[size:], block.t_model
         self._t_next = block.t_next

@@ -245,12 +245,9 @@ took = time.thread_time() - t0
 # The unit, timed afterwards in this process (importing Pinocchio first would load modules the
 # FMU then finds loaded): the ratio compares as the other rows do.
 sys.path.insert(0, sys.argv[2])
-import timeit
+from bench_fmu import best_us
 from tests_oracle import aba_call
-aba = aba_call()
-timer = timeit.Timer(aba, timer=time.thread_time)
-number = max(1, int(timer.autorange()[0] * 0.1 / max(timer.autorange()[1], 1e-9)))
-print(took, min(timer.repeat(repeat=5, number=number)) / number)
+print(took, 1e-6 * best_us(aba_call()))
 """
 
 

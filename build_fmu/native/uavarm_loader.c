@@ -903,12 +903,11 @@ static int law_outputs(LawBlock *b) {
     return 1;
 }
 
-static int plant_outputs(PlantBlock *b) {
+static void plant_outputs(PlantBlock *b) { /* they depend on the state only: never refused */
     if (!b->y_valid) {
         ((plant_out_kernel)b->outputs)(b->s, b->k_chain, b->k_plant, b->k_rotor, b->y);
         b->y_valid = 1;
     }
-    return 1;
 }
 
 static int fast_set(FastBlock *b, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {

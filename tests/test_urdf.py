@@ -28,7 +28,9 @@ G = 9.81
 N_STATES = 4
 TOL = dict(rtol=1e-10, atol=1e-10)
 EXAMPLES = ("paper_arm", "arm3", "arm4")
-RANDOM_SEEDS = (1, 2, 3, 4, 5, 6)
+# Seeds whose chains have n = 1, 2, .., 6 joints, with and without a body-fixed battery, a fixed
+# spacer carrying the next joint and a tool link on a fixed joint.
+RANDOM_SEEDS = (11, 38, 36, 25, 10, 2)
 
 
 def _body_diag(arm: Arm):

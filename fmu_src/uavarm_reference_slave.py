@@ -88,6 +88,26 @@ class UAVARMReference(boot.CoreSlave):
         # REF_OUTPUTS is the spec's order of outputs (fmi_support.reference_spec).
         return gen.sample_list(t)
 
+    def _undefined(self, y, t):
+        """Why the samples ``y`` at ``t`` cannot be outputs (the first that is not finite), or
+        None. The step, the initialization and the outputs at t0 refuse with it: no NaN is ever
+        an output with fmi2OK."""
+        if math.isfinite(sum(y)):  # one sum in C for the common case
+            return None
+        bad = next((k for k, v in enumerate(y) if not math.isfinite(v)), None)
+        if bad is None:
+            return None
+        return (f"the reference is not defined at t = {boot.fmt_time(t)} s "
+                f"({self._output_names[bad]} = {y[bad]!r})")
+
+    def _defined_sample(self, gen, t):
+        """``_sample``, refused with ParameterError (``_undefined``) where it is not finite."""
+        y = self._sample(gen, t)
+        why = self._undefined(y, t)
+        if why is not None:
+            raise core.reference.ParameterError(why)
+        return y
+
     # -- hooks -------------------------------------------------------------------------------
 
     def _invalidate(self):
@@ -96,16 +116,18 @@ class UAVARMReference(boot.CoreSlave):
 
     def _initialize(self):
         self._t = self._t0
-        self._gen, self._gen_params = self._build_generator()
-        self._y = self._sample(self._gen, self._t)
+        gen, values = self._build_generator()
+        self._y = self._defined_sample(gen, self._t)  # no generator kept when refused
+        self._gen, self._gen_params = gen, values
 
     def _output_values(self):
         if self._y is None:
-            # No generator can be built from the parameters (initialization mode, or a failed
-            # instance): no outputs. NaN with fmi2Error naming the problem; nothing is cached.
+            # No generator can be built from the parameters, or its sample is not finite
+            # (initialization mode, or a failed instance): no outputs. NaN with fmi2Error naming
+            # the problem; nothing is cached.
             try:
                 gen = self._gen if self._gen is not None else self._build_generator()[0]
-                y = self._sample(gen, self._t0 if not self._initialized else self._t)
+                y = self._defined_sample(gen, self._t0 if not self._initialized else self._t)
             except Exception as exc:
                 self._error(f"{self.modelName}: the outputs are undefined: {exc}")
                 return [_NAN] * len(self._output_names)
@@ -122,13 +144,9 @@ class UAVARMReference(boot.CoreSlave):
         if abs(on_grid - t_next) <= 4.0 * math.ulp(t_next):
             t_next = on_grid
         y = self._sample(self._gen, t_next)
-        bad = None
-        if not math.isfinite(sum(y)):  # one sum in C for the common case
-            bad = next((n for n, v in zip(self._output_names, y) if not math.isfinite(v)), None)
-        if bad is not None:
-            self._error(f"step from t = {boot.fmt_time(t)} s by h = {h!r} s refused: the reference is not "
-                        f"defined at t = {boot.fmt_time(t_next)} s ({bad} = {y[self._output_names.index(bad)]!r}); "
-                        "state unchanged")
+        why = self._undefined(y, t_next)
+        if why is not None:
+            self._error(f"step from t = {boot.fmt_time(t)} s by h = {h!r} s refused: {why}; state unchanged")
             return False
         self._y = y
         self._t = t_next
@@ -145,4 +163,6 @@ class UAVARMReference(boot.CoreSlave):
             return
         if self._gen is None or self._gen_params != self.param_values():
             self._gen, self._gen_params = self._build_generator()
-        self._y = self._sample(self._gen, self._t)
+        y = self._sample(self._gen, self._t)
+        # not finite: no outputs cached, _output_values refuses them with the reason
+        self._y = y if self._undefined(y, self._t) is None else None

@@ -478,6 +478,48 @@ def test_zero_direction_is_refused_only_when_used():
     np.testing.assert_array_equal(ReferenceGenerator(params).sample(17.0).wind, 0.0)
 
 
+# The tower's gust peaks over 16-18 s, the force pulse (t0 5 s, rise 0.5 s) over 5.5-7.5 s.
+DIRECTIONS = [("tower.gust.dir", "tower.gust.speed", "wind", 17.0), ("force.dir", "force.magnitude", "f_ext", 6.0)]
+
+
+@pytest.mark.parametrize("prefix, amount, field, t_peak", DIRECTIONS, ids=[d[0] for d in DIRECTIONS])
+@pytest.mark.parametrize("size", [5.99e307, 1.7976931348623157e308, 1e200, 1e-200, 5e-324])
+def test_a_huge_or_tiny_direction_is_normalised(prefix, amount, field, t_peak, size):
+    # The fuzzer's case: tower.gust.dir.x = 5.99e307, whose sum of squares overflows (the norm
+    # was inf, the direction NaN at a speed that makes speed * x overflow, and wind.x NaN with
+    # fmi2OK); a tiny direction's squares underflow (it was refused as the zero vector).
+    for xyz, want in (((size, 0.0, 0.0), [4.0, 0.0, 0.0]), ((0.0, -size, 0.0), [0.0, -4.0, 0.0]),
+                      ((size, size, 0.0), [4.0 / math.sqrt(2.0), 4.0 / math.sqrt(2.0), 0.0])):
+        params = make_params("tower", **{amount: 4.0})
+        for c, v in zip("xyz", xyz):
+            set_param(params, f"{prefix}.{c}", v)
+        validate_reference_params(params)
+        gen = ReferenceGenerator(params)
+        for t in (0.0, 5.75, t_peak, 18.5, 40.0):
+            assert np.isfinite(gen.sample_vector(t)).all(), (xyz, t)
+        np.testing.assert_allclose(getattr(gen.sample(t_peak), field), want, rtol=1e-15, atol=0.0)
+
+
+def test_an_ordinary_direction_gives_the_bits_of_the_plain_norm():
+    # The robust normalisation changes nothing where the plain one neither overflows nor underflows.
+    from uavarm.core.reference import _DI
+
+    rng = np.random.default_rng(7)
+    for trial in range(300):
+        x, y, z = (float(v) for v in rng.uniform(-10.0, 10.0, 3) * 10.0 ** rng.integers(-100, 100))
+        amount = float(rng.uniform(0.0, 20.0) * 10.0 ** rng.integers(-50, 50))
+        params = make_params("tower", **{"tower.gust.speed": amount, "force.magnitude": amount})
+        for prefix in ("tower.gust.dir", "force.dir"):
+            for c, v in zip("xyz", (x, y, z)):
+                set_param(params, f"{prefix}.{c}", v)
+        d = ReferenceGenerator(params)._dist
+        n = math.sqrt(x * x + y * y + z * z)
+        want = [amount * x / n, amount * y / n, amount * z / n]
+        for part in ("gust", "force"):
+            got = d[_DI[f"{part}_x"]:_DI[f"{part}_x"] + 3]
+            assert [v.hex() for v in got] == [v.hex() for v in want], (trial, part, x, y, z, amount)
+
+
 @pytest.mark.parametrize("name", SCENARIO_NAMES)
 def test_defaults_are_valid(name):
     validate_reference_params(make_params(name))

@@ -271,6 +271,69 @@ def test_refused_parameters_give_the_slave_messages(native_fmu, values):
     assert got and got == want
 
 
+HUGE_DIRECTIONS = [
+    {"tower.gust.dir.x": 5.99e307},  # the fuzzer's case
+    {"tower.gust.dir.x": 5.99e307, "tower.gust.dir.y": 0.0, "tower.gust.speed": 4.0},
+    {"tower.gust.dir.y": 1e-200, "tower.gust.speed": 4.0},
+    {"force.magnitude": 2.0, "force.dir.x": -1e308, "force.dir.y": 1e308, "force.t0": 0.0},
+]
+
+
+@pytest.mark.parametrize("values", HUGE_DIRECTIONS, ids=lambda v: "-".join(f"{k}={v[k]}" for k in v))
+def test_a_huge_or_tiny_direction_gives_finite_outputs_in_both_kinds(native_fmu, values):
+    nat, slave = pair(native_fmu, values)
+    try:
+        assert not _errors(nat.messages) and not _errors(slave.messages())
+        assert bits(nat.get(REF_OUTPUTS)) == bits(slave.get(REF_OUTPUTS))
+        for k in range(40):  # 0-20 s: the force pulse, the gust's rise, peak and fall
+            step_both(nat, slave, k * 0.5, 0.5)
+            out = nat.get_dict(REF_OUTPUTS)
+            assert all(math.isfinite(v) for v in out.values()), (k, out)
+            if k * 0.5 + 0.5 == 17.0:  # at the gust's peak
+                speed = values.get("tower.gust.speed", 3.0)
+                dx, dy = values.get("tower.gust.dir.x", 0.0), values.get("tower.gust.dir.y", 1.0)
+                want = [speed, 0.0] if dy == 0.0 or abs(dx) > 1e300 else [0.0, speed]
+                assert [out["wind.x"], out["wind.y"]] == pytest.approx(want, rel=1e-15, abs=1e-300)
+            if k * 0.5 + 0.5 == 1.0 and "force.dir.x" in values:  # at the force's peak
+                assert [out["F_ext.x"], out["F_ext.y"]] == pytest.approx([-math.sqrt(2.0), math.sqrt(2.0)], rel=1e-15)
+    finally:
+        nat.close()
+
+
+# Parameters that pass every rule but whose reference at t0 is not finite (p.x = cx + r = inf)
+NOT_FINITE_AT_T0 = {"scenario": 2, "circle.center.x": 1.7e308, "circle.radius": 1.7e308}
+
+
+def test_a_reference_not_finite_at_t0_is_refused_with_the_slave_message(native_fmu):
+    got, want = init_messages(native_fmu, NOT_FINITE_AT_T0)
+    assert got and got == want
+    assert "the reference is not defined at t = 0 s (ref.p.x = inf)" in got[-1], got
+
+
+def test_the_outputs_at_t0_are_refused_when_not_finite(native_fmu):
+    from fmpy.fmi1 import FMICallException
+
+    nat = open_fmu(native_fmu)
+    slave = InProcess(RefSlave, resources=FMU_SRC)
+    try:
+        nat.fmu.setupExperiment(startTime=0.0)
+        nat.set(NOT_FINITE_AT_T0)
+        nat.fmu.enterInitializationMode()
+        with pytest.raises(FMICallException):
+            nat.get(["ref.p.x"])
+        got = _errors(nat.messages)
+    finally:
+        nat.close()
+    slave.slave.setup_experiment(0.0, None, None)
+    slave.set(NOT_FINITE_AT_T0)
+    slave.slave.enter_initialization_mode()
+    assert math.isnan(slave.get(["ref.p.x"])[0])
+    want = _errors(slave.messages())
+    assert got and got == want
+    assert want[-1] == "UAVARMReference: the outputs are undefined: the reference is not defined at t = 0 s " \
+                       "(ref.p.x = inf)"
+
+
 def test_a_bad_waypoint_file_gives_the_slave_message(native_fmu, tmp_path):
     longest = "t,x,y,z,phi,theta,psi\n0," + "\U000e0001" * (reference.WAYPOINT_MAX_LINE - 14) + ",0,0,0,0,0\n"
     for text in ("t,x,y,z,phi,theta,psi\n0,0,0,0,0,0,0\n0,1,0,0,0,0,0\n", "t,x\n", b"\xff\xfe",

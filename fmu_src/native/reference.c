@@ -14,7 +14,8 @@
  *   first knot and after the last, else the traced kernels ref_segment / ref_circular, and
  *   ref_disturbances (nothing when calm);
  * - a step samples at t + h, put on the grid t0 + k h when it lies within 4 ulp of it, and is
- *   refused (state unchanged) when a sample is not finite.
+ *   refused (state unchanged) when a sample is not finite; so are the initialization and the
+ *   outputs at t0 (ref_undefined: no NaN is ever an output with fmi2OK).
  *
  * Every number comes from a kernel traced from the Python (uavarm_k_ref_*, generated into the
  * model file with the tables of reference.native_tables()); this file holds no equation. Its
@@ -280,6 +281,21 @@ static void ref_sample(const RefModel *m, double t, double *y) {
     else uavarm_k_ref_disturbances(now, m->disturbances, y + REF_POSE_SIZE);
 }
 
+/* The slave's _undefined: 0 if the samples y at t can be outputs, else 1 with the first that is
+ * not finite named in why. */
+static int ref_undefined(const double *y, double t, char *why, size_t size) {
+    double sum = 0.0;
+    for (int i = 0; i < REF_N_OUT; i++) sum += y[i];
+    if (isfinite(sum)) return 0; /* one sum for the common case */
+    for (int i = 0; i < REF_N_OUT; i++)
+        if (!isfinite(y[i])) {
+            snprintf(why, size, "the reference is not defined at t = %s s (%s = %s)", TIME(t),
+                     MODEL_VARS[OUTPUT_VRS[i]].name, REPR(y[i]));
+            return 1;
+        }
+    return 0;
+}
+
 static void ref_write_outputs(ModelInstance *inst, const double *y) {
     for (int k = 0; k < N_OUTPUTS; k++) inst->real[OUTPUT_VRS[k]] = y[k];
 }
@@ -466,18 +482,27 @@ void model_changed(ModelInstance *inst, fmi2ValueReference vr) {
 fmi2Status model_initialize(ModelInstance *inst, char *why, size_t why_size) {
     RefModel *m = inst->model;
     if (ref_build(inst, m, why, why_size)) return fmi2Error;
+    ref_sample(m, inst->t0, m->y);
+    if (ref_undefined(m->y, inst->t0, why, why_size)) {
+        ref_release(inst, m); /* as the slave, which keeps no generator when refused */
+        return fmi2Error;
+    }
     m->initialized = 1;
     m->t = inst->t0;
-    ref_sample(m, m->t, m->y);
     m->y_valid = 1;
     return fmi2OK;
 }
 
 fmi2Status model_outputs(ModelInstance *inst) {
     RefModel *m = inst->model;
+    char why[16384];
     if (m->initialized && m->built) {
-        if (!m->y_valid) {
+        if (!m->y_valid) { /* a restored state: its time sampled again */
             ref_sample(m, m->t, m->y);
+            if (ref_undefined(m->y, m->t, why, sizeof(why))) {
+                inst_error(inst, "%s: the outputs are undefined: %s", MODEL_NAME, why);
+                return fmi2Error;
+            }
             m->y_valid = 1;
         }
         ref_write_outputs(inst, m->y);
@@ -485,13 +510,16 @@ fmi2Status model_outputs(ModelInstance *inst) {
     }
     /* before exitInitializationMode: the outputs at t0 of the current parameters (the slave's
      * _output_values with a generator built for the purpose) */
-    char why[16384];
     if (!m->built && ref_build(inst, m, why, sizeof(why))) {
         inst_error(inst, "%s: the outputs are undefined: %s", MODEL_NAME, why);
         return fmi2Error;
     }
     double y[REF_N_OUT];
     ref_sample(m, inst->t0, y);
+    if (ref_undefined(y, inst->t0, why, sizeof(why))) {
+        inst_error(inst, "%s: the outputs are undefined: %s", MODEL_NAME, why);
+        return fmi2Error;
+    }
     ref_write_outputs(inst, y);
     return fmi2OK;
 }
@@ -519,16 +547,10 @@ fmi2Status model_do_step(ModelInstance *inst, double t, double h) {
     if (fabs(on_grid - t_next) <= 4.0 * ref_ulp(t_next)) t_next = on_grid;
     double y[REF_N_OUT];
     ref_sample(m, t_next, y);
-    double sum = 0.0;
-    for (int i = 0; i < REF_N_OUT; i++) sum += y[i];
-    if (!isfinite(sum)) {
-        for (int i = 0; i < REF_N_OUT; i++)
-            if (!isfinite(y[i])) {
-                inst_error(inst, "step from t = %s s by h = %s s refused: the reference is not defined at t = %s s "
-                           "(%s = %s); state unchanged", TIME(t), REPR(h), TIME(t_next),
-                           MODEL_VARS[OUTPUT_VRS[i]].name, REPR(y[i]));
-                return fmi2Error;
-            }
+    char why[256];
+    if (ref_undefined(y, t_next, why, sizeof(why))) {
+        inst_error(inst, "step from t = %s s by h = %s s refused: %s; state unchanged", TIME(t), REPR(h), why);
+        return fmi2Error;
     }
     memcpy(m->y, y, sizeof(y));
     m->y_valid = 1;

@@ -756,10 +756,10 @@ def _rules() -> tuple[ParamRule, ...]:
         xyz = tuple(f"{prefix}.{c}" for c in _XYZ)
 
         def direction(v, xyz=xyz, amount=amount):
-            x, y, z = (v[n] for n in xyz)
-            norm = scalar.sqrt(x * x + y * y + z * z)
-            # norm > 0 or the direction is not needed (amount == 0)
-            return scalar.select(norm > 0.0, 1.0, 1.0 - _flag_nonzero(v[amount]))
+            # not the zero vector (its largest |component| > 0: a norm of tiny components would
+            # underflow to 0), or the direction is not needed (amount == 0)
+            largest = _largest_component(*(v[n] for n in xyz))
+            return scalar.select(largest > 0.0, 1.0, 1.0 - _flag_nonzero(v[amount]))
 
         rules.append(ParamRule(xyz[0], (*xyz, amount), f"{prefix}.x|y|z is the zero vector; give a direction",
                                direction))
@@ -903,12 +903,45 @@ def _flag_nonzero(*values):
     return flag
 
 
+# The norm sqrt(x*x + y*y + z*z) of a direction, and speed * x, round with no overflow and no
+# loss to underflow while the norm and the speed lie within [2**-480, 2**480] (the squares and
+# products then stay normal and finite); outside, _direction takes the scaled form.
+_PLAIN_NORM_MIN, _PLAIN_NORM_MAX = 2.0 ** -480, 2.0 ** 480
+
+
+def _largest_component(x, y, z):
+    """``max(|x|, |y|, |z|)`` on scalars: > 0 exactly when ``(x, y, z)`` is not the zero vector
+    (the norm of a direction of tiny components underflows to 0, this does not)."""
+    return scalar.fmax(scalar.fmax(scalar.fabs(x), scalar.fabs(y)), scalar.fabs(z))
+
+
 def _direction(speed, x, y, z):
     """``speed * (x, y, z) / |(x, y, z)|``; a zero direction (allowed while the speed is 0,
-    :data:`PARAM_RULES`) divides by 1 instead of 0."""
+    :data:`PARAM_RULES`) divides by 1 instead of 0.
+
+    Any finite direction gives a finite result of length ``|speed|``: the direction is scaled
+    by its largest absolute component before its norm is taken (so ``(5.99e307, 0, 0)``, whose
+    sum of squares overflows, gives ``speed * (1, 0, 0)``, and ``(1e-200, 0, 0)``, whose squares
+    underflow, the same). Where neither the plain norm nor the speed is extreme (every ordinary
+    value) it is the plain ``speed * x / n``, bit for bit as before.
+    """
     n = scalar.sqrt(x * x + y * y + z * z)
-    n = scalar.select(n > 0.0, n, 1.0)
-    return [speed * x / n, speed * y / n, speed * z / n]
+    plain = scalar.select(n > 0.0, n, 1.0)
+    m = _largest_component(x, y, z)
+    m = scalar.select(m > 0.0, m, 1.0)
+    xs, ys, zs = x / m, y / m, z / m
+    ns = scalar.sqrt(xs * xs + ys * ys + zs * zs)  # in [1, sqrt(3)], or 0 for the zero vector
+    ns = scalar.select(ns > 0.0, ns, 1.0)
+    a = scalar.fabs(speed)
+    out = []
+    for c, cs in ((x, xs), (y, ys), (z, zs)):
+        scaled = speed * (cs / ns)
+        out.append(scalar.select(n >= _PLAIN_NORM_MIN,
+                                 scalar.select(n <= _PLAIN_NORM_MAX,
+                                               scalar.select(a <= _PLAIN_NORM_MAX, speed * c / plain, scaled),
+                                               scaled),
+                                 scaled))
+    return out
 
 
 def tower_tool_axis_scalar(tilt, psi) -> list:

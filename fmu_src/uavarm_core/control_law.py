@@ -26,12 +26,27 @@ Layouts (flat lists; ``n`` joints, ``S`` the law's state size), in this order:
   (:data:`COORD_GAINS`, :data:`DECOUPLED_GAINS` or :data:`PAPER_GAINS`), the shared scalars :data:`SHARED_PARAMS`
   (ending with the step ``dt``) and the filter coefficients for ``dt`` (:data:`COORD_COEFFS`
   or :data:`DECOUPLED_COEFFS`: exact transition matrices of the command filters, row-major,
-  and the low-pass factor; the paper law has none);
+  and the low-pass factor; the paper law has none).
+  For an arm of ``n`` joints the gain vector may end with an arm tail, after the
+  coefficients: for the coordinated law :func:`coord_arm_gains`, ``posture.kp (1/s2),
+  posture.kd (1/s), posture.limit_margin (rad), q_neutral (n), q_lower (n), q_upper (n)
+  (rad, +-inf for a continuous joint), friction (n) (N.m.s/rad)``; for the decoupled and
+  paper laws :func:`arm_friction_gains`, ``friction (n)``. The tail is optional for the
+  roll-tilt wrist (the laws then read only its ``friction``, in place of ``arm.friction`` for
+  every joint: with every entry equal to ``arm.friction`` the result is bit for bit the one
+  without the tail) and required for any other arm in the coordinated law;
 * outputs: ``u (4 + n)``, :data:`DIAGNOSTICS`, the state at the start of the step (``S``) and
   the state after the step (``S``).
 
 The model's numbers (masses, inertias, lengths, ``g``) are the chain's constants
 (:class:`~uavarm_core.fastdyn.ChainConstants`), the kernel's constant ``chain``.
+
+Which arm: the coordinated law has a closed form for the default roll-tilt wrist (two joints
+about ``x_B`` then ``y``, :func:`is_roll_tilt`, decided at trace time from the chain's
+constant axes) and a general path for every other arm of ``n >= 2`` joints (iterative
+nominal inverse kinematics, :func:`nominal_posture`, and a posture task in the null space of
+the EE attitude rows, :func:`_rotational_accelerations_general`); ``n < 2`` is refused. The
+decoupled and paper laws serve the roll-tilt wrist only (:func:`require_roll_tilt`).
 """
 from __future__ import annotations
 
@@ -40,6 +55,7 @@ import math
 from . import codegen
 from .fastdyn import (
     ChainConstants,
+    _rodrigues,
     bias_force_rec,
     com_body_rec,
     ee_terms_rec,
@@ -82,6 +98,50 @@ DIAGNOSTICS = ("V", "err_pos", "err_att", "V1", "V2", "V3")
 PAPER_GAINS = ("k_p", "k_att", "gamma", "kinematics")
 PAPER_STATE = (("theta_r", 3), ("theta_r.ready", 1))
 PAPER_COEFFS = ()
+
+
+def coord_arm_gains(n: int) -> tuple:
+    """(name, size) of the coordinated gain vector's arm tail for ``n`` joints: the posture
+    task's gains, the joints' neutral posture and limits [rad] (+-inf for a continuous joint)
+    and the viscous friction of each joint [N.m.s/rad]. Required for an arm other than the
+    roll-tilt wrist; optional for the roll-tilt wrist, which then reads only ``friction``."""
+    return (("posture.kp", 1), ("posture.kd", 1), ("posture.limit_margin", 1),
+            ("q_neutral", n), ("q_lower", n), ("q_upper", n), ("friction", n))
+
+
+def arm_friction_gains(n: int) -> tuple:
+    """(name, size) of the decoupled and paper gain vectors' optional arm tail: the friction
+    of each joint [N.m.s/rad] (without it every joint has the scalar ``arm.friction``)."""
+    return (("friction", n),)
+
+
+# The general coordinated path (arms other than the roll-tilt wrist, docs/controller.md).
+# Damped Gauss-Newton iterations of the nominal inverse kinematics (offset_nominal); the
+# warm start is the measurement (pass 0) or pass 0's answer (pass 1).
+IK_ITERATIONS = 4
+# Damping lambda^2 of the inverse kinematics' 3x3 solve [rad^2].
+IK_DAMPING = 1e-6
+# Largest change of (yaw, q) in one iteration [rad].
+IK_STEP_MAX = 0.5
+# Stiffness of the joint-limit zone relative to the neutral-posture spring: posture cost
+# 0.5 (q - q_neutral)^2 + LIMIT_STIFFNESS depth^3 / (3 margin), depth = how far q is inside
+# the margin next to a limit. Cubic, so that the cost's curvature is continuous where the zone
+# starts: a jump there puts a kink into the nominal posture (and the predicted offset) as the
+# reference moves into the zone, and the offset filter's second derivative turns that kink
+# into a kick of the CoM loop.
+LIMIT_STIFFNESS = 100.0
+# Smallest joint-limit margin the posture cost divides by [rad].
+MARGIN_MIN = 1e-6
+# Damping of the rotational-acceleration solve, relative to the trace of A W^-1 A^T.
+ACC_DAMPING = 1e-10
+# Weight of the body yaw in the metric W = diag(YAW_WEIGHT, joint curvatures) of both the
+# inverse kinematics and the rotational-acceleration solve. The yaw has no posture cost; a small
+# weight lets the minimum-norm motion move it as the posture-optimal solution does, so that
+# the null-space posture task has little to correct.
+YAW_WEIGHT = 0.01
+# An infinite joint limit enters the generated kernel (whose constants must be finite) as
+# this number, with the same effect: no limit zone.
+LIMIT_INF = 1e300
 
 
 def layout_size(layout) -> int:
@@ -369,12 +429,117 @@ def offset_nominal(K, total_mass, R_d, thrust_dir):
     return _mv(R_B, _sub(tool, com))
 
 
-def known_forces(m: _Model, sp):
-    """Generalised drag and joint friction the controller can predict (still air)."""
+def body_kinematics(K: ChainConstants, q):
+    """``R_BE(q)`` (flat 3x3) and the joint axes in B (``J_w``'s columns, n 3-lists)."""
+    Rb = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    z = []
+    for i in range(K.n):
+        z.append(_mv(Rb, K.axis[i]))
+        Rj = _rodrigues(K.K[i], K.K2[i], q[i])
+        Rb = _mm(Rb, Rj[0] + Rj[1] + Rj[2])
+    return Rb, z
+
+
+def limit_depth(q, lower, upper, margin):
+    """How far ``q`` is inside the margin next to its upper and its lower limit (>= 0 each;
+    0 for an infinite limit: ``q - inf`` is ``-inf``, never NaN)."""
+    return fmax(q - (upper - margin), 0.0), fmax((lower + margin) - q, 0.0)
+
+
+def posture_step(q, post):
+    """Newton step of the posture cost (per joint ``0.5 (q - q_neutral)^2 + LIMIT_STIFFNESS
+    depth^3 / (3 margin)``) and its curvature, per joint: ``(step, curvature)`` lists."""
+    step, curv = [], []
+    k = LIMIT_STIFFNESS / fmax(post["margin"], MARGIN_MIN)
+    for i in range(len(q)):
+        over, under = limit_depth(q[i], post["q_lower"][i], post["q_upper"][i], post["margin"])
+        h = 1.0 + 2.0 * k * (over + under)
+        grad = (q[i] - post["q_neutral"][i]) + k * (over * over - under * under)
+        step.append(-grad / h)
+        curv.append(h)
+    return step, curv
+
+
+def _posture(co):
+    return {"kp": co["posture.kp"][0], "kd": co["posture.kd"][0], "margin": co["posture.limit_margin"][0],
+            "q_neutral": co["q_neutral"], "q_lower": co["q_lower"], "q_upper": co["q_upper"]}
+
+
+def _rot_z_about(R_B, angle, b):
+    """``R_B Rz(angle)`` for a ``R_B`` whose third column is ``b`` (a turn about the thrust axis)."""
+    c, s = cos(angle), sin(angle)
+    c0, c1 = _col(R_B, 0), _col(R_B, 1)
+    return _columns([c * x + s * y for x, y in zip(c0, c1)], [c * y - s * x for x, y in zip(c0, c1)], b)
+
+
+def thrust_frame_near(R0, b):
+    """The body rotation with thrust axis ``b`` nearest ``R0``: ``R0`` turned by the smallest
+    rotation taking its thrust axis onto ``b``, then orthonormalised."""
+    a = _col(R0, 2)
+    k = _cross(a, b)
+    c1 = fmax(1.0 + _dot(a, b), 1e-6)  # 0 only for a body upside down w.r.t. b
+    x = _col(R0, 0)
+    kx = _cross(k, x)
+    x = [x[i] + kx[i] + _cross(k, kx)[i] / c1 for i in range(3)]
+    xb = _dot(x, b)
+    b1 = unit([x[i] - xb * b[i] for i in range(3)])
+    return _columns(b1, _cross(b, b1), b)
+
+
+def nominal_posture(K, R_d, b, R0, q0, post):
+    """Body rotation (thrust axis ``b``) and joint angles that produce the EE rotation ``R_d``
+    with the posture cost smallest, by :data:`IK_ITERATIONS` damped Gauss-Newton steps from
+    the body rotation nearest ``R0`` and ``q0``.
+
+    Unknowns ``x = [psi, q]`` (``psi`` a turn of the body about ``b``), error ``e`` the
+    rotation vector from the EE rotation to ``R_d`` in B, Jacobian ``J = [e_z, J_w]`` (B). Each
+    step is the constrained Newton step ``dx = d0 + W^-1 J^T (J W^-1 J^T + lambda^2 I)^-1
+    (e - J d0)``, ``d0`` the posture cost's Newton step (0 for ``psi``: the yaw is free) and
+    ``W = diag(YAW_WEIGHT, its curvature)``: its fixed point is the posture-optimal solution, which does
+    not depend on the warm start.
+
+    Returns
+    -------
+    (R_B, q) : flat 3x3, n-list
+    """
+    R_B = thrust_frame_near(R0, b)
+    q = list(q0)
+    lam = IK_DAMPING
+    for _ in range(IK_ITERATIONS):
+        R_BE, z = body_kinematics(K, q)
+        e = so3_log(_mmt(_mm(_transpose(R_B), R_d), R_BE))
+        d0, h = posture_step(q, post)
+        r = list(e)
+        for i in range(K.n):
+            r = [r[k] - z[i][k] * d0[i] for k in range(3)]
+        S = [lam, 0.0, 0.0, 0.0, lam, 0.0, 0.0, 0.0, 1.0 / YAW_WEIGHT + lam]
+        for i in range(K.n):
+            S = [S[3 * a + c] + z[i][a] * z[i][c] / h[i] for a in range(3) for c in range(3)]
+        mu = _cholesky_solve3(S, r)
+        step = clip_norm([mu[2] / YAW_WEIGHT] + [d0[i] + _dot(z[i], mu) / h[i] for i in range(K.n)], IK_STEP_MAX)
+        R_B = _rot_z_about(R_B, step[0], b)
+        q = [q[i] + step[1 + i] for i in range(K.n)]
+    return R_B, q
+
+
+def offset_nominal_general(K, total_mass, R_d, thrust_dir, R0, q0, post):
+    """:func:`offset_nominal` for any arm: the EE-CoM offset (W) at the posture of
+    :func:`nominal_posture`; returns ``(offset, R_B, q)``."""
+    R_B, q = nominal_posture(K, R_d, unit(thrust_dir), R0, q0, post)
+    com = com_body_rec(K, total_mass, q)
+    tool = tool_point_body_rec(K, q)
+    return _mv(R_B, _sub(tool, com)), R_B, q
+
+
+def known_forces(m: _Model, sp, friction=None):
+    """Generalised drag and joint friction the controller can predict (still air);
+    ``friction`` per joint [N.m.s/rad], by default ``arm.friction`` for every joint."""
     xi = m.xi
+    if friction is None:
+        friction = [sp["arm.friction"]] * m.n
     return ([-(sp["drag.lin.x"] * xi[0]), -(sp["drag.lin.y"] * xi[1]), -(sp["drag.lin.z"] * xi[2]),
              -(sp["drag.rot.x"] * xi[3]), -(sp["drag.rot.y"] * xi[4]), -(sp["drag.rot.z"] * xi[5])]
-            + [-(sp["arm.friction"] * x) for x in xi[6:]])
+            + [-(fr * x) for fr, x in zip(friction, xi[6:])])
 
 
 def torques(m: _Model, h, Q, f, a_rot):
@@ -414,12 +579,20 @@ def lyapunov_terms(m: _Model, ref, Theta_r, lam_p, lam_att):
 # The laws.
 # ---------------------------------------------------------------------------------------------
 
-def _unpack(values, n, state_layout, gains, coeff_layout):
+def _unpack(values, n, state_layout, gains, coeff_layout, tail=(), need_tail=False):
+    """The named pieces of the flat inputs; the optional arm ``tail`` (after the
+    coefficients) is in the last dict with the coefficients when the inputs have it."""
     meas_layout = (("p", 3), ("quat", 4), ("v", 3), ("omega", 3), ("q", n), ("dq", n))
     ref_layout = tuple((f, 3) for f in REF_FIELDS)
     layout = ([("m." + k, s) for k, s in meas_layout] + [("r." + k, s) for k, s in ref_layout]
               + [("s." + k, s) for k, s in state_layout] + [("g." + k, 1) for k in gains]
               + [("p." + k, 1) for k in SHARED_PARAMS] + [("c." + k, s) for k, s in coeff_layout])
+    base = layout_size(layout)
+    if tail and len(values) == base + layout_size(tail):
+        layout += [("c." + k, s) for k, s in tail]
+    elif need_tail:
+        raise ValueError(f"control step: {len(values)} inputs, the layout with the arm's gains "
+                         f"({', '.join(k for k, _ in tail)}) has {base + layout_size(tail)}")
     if len(values) != layout_size(layout):
         raise ValueError(f"control step: {len(values)} inputs, the layout has {layout_size(layout)}")
     d = split(values, layout)
@@ -428,12 +601,36 @@ def _unpack(values, n, state_layout, gains, coeff_layout):
     return pick("m."), pick("r."), pick("s."), sc("g."), sc("p."), pick("c.")
 
 
-def input_size(n: int, mode: str) -> int:
+def input_size(n: int, mode: str, arm_gains: bool = False) -> int:
+    """Length of the flat inputs; with ``arm_gains`` the gain vector ends with the arm tail
+    (:func:`coord_arm_gains`, :func:`arm_friction_gains`)."""
     st, gains, co = _LAYOUTS[mode]
-    return 13 + 2 * n + 18 + layout_size(st) + len(gains) + len(SHARED_PARAMS) + layout_size(co)
+    tail = (coord_arm_gains(n) if mode == "coordinated" else arm_friction_gains(n)) if arm_gains else ()
+    return (13 + 2 * n + 18 + layout_size(st) + len(gains) + len(SHARED_PARAMS) + layout_size(co)
+            + layout_size(tail))
 
 
-def coordinated_step(K: ChainConstants, g, values):
+def is_roll_tilt(K: ChainConstants) -> bool:
+    """Whether ``K`` is the roll-tilt wrist: two joints about ``x_B`` then ``x_1 = y``
+    (decided from the chain's constant axes, at trace time)."""
+    return K.n == 2 and [list(a) for a in K.axis] == [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]
+
+
+def joints_text(K: ChainConstants) -> str:
+    """The chain's joints for a message: ``joint 1 about (1, 0, 0), ...``."""
+    return ", ".join(f"joint {i + 1} about ({', '.join(f'{x:.4g}' for x in a)})"
+                     for i, a in enumerate(K.axis)) or "no joints"
+
+
+def require_roll_tilt(K: ChainConstants, mode: str) -> None:
+    """Refuse a chain other than the roll-tilt wrist for the laws written for it only."""
+    if not is_roll_tilt(K):
+        raise ValueError(f"the {mode} law is written for the 2-joint roll-tilt wrist (joint 1 "
+                         f"about x_B, joint 2 about y); this arm has {K.n} joint(s): "
+                         f"{joints_text(K)}. Use the coordinated law (mode 0)")
+
+
+def coordinated_step(K: ChainConstants, g, values, general: bool | None = None):
     """One step of the coordinated law (docs/controller.md).
 
     Parameters
@@ -443,6 +640,10 @@ def coordinated_step(K: ChainConstants, g, values):
     g : float, [m/s2]
     values : list
         The flat inputs (module docstring).
+    general : bool, optional
+        Use the general path (iterative inverse kinematics, null-space posture task) even for
+        the roll-tilt wrist; by default it is used for every other arm (decided at trace time
+        from the chain's axes, :func:`is_roll_tilt`).
 
     Returns
     -------
@@ -450,7 +651,16 @@ def coordinated_step(K: ChainConstants, g, values):
         The flat outputs (module docstring).
     """
     n = K.n
-    meas, ref, st, gp, sp, co = _unpack(values, n, COORD_STATE, COORD_GAINS, COORD_COEFFS)
+    if n < 2:
+        inputs = "five inputs" if n == 1 else f"{4 + n} inputs"
+        raise ValueError(f"the coordinated law (mode 0) needs an arm of at least 2 joints; this one "
+                         f"has {n} ({joints_text(K)}): {inputs} cannot track a 6-DOF pose")
+    if general is None:
+        general = not is_roll_tilt(K)
+    meas, ref, st, gp, sp, co = _unpack(values, n, COORD_STATE, COORD_GAINS, COORD_COEFFS,
+                                        coord_arm_gains(n), general)
+    friction = co.get("friction")
+    post = _posture(co) if general else None
     m_tot = K.total_mass
     m = _Model(K, g, meas)
     R, xi = m.R, m.xi
@@ -462,14 +672,20 @@ def coordinated_step(K: ChainConstants, g, values):
     # acceleration that pass 0's filtered offset asks for. Pass 1 reads only pass 0's filter,
     # so no loop closes through the non-minimum-phase offset response.
     a_thrust = [ref["a"][0], ref["a"][1], ref["a"][2] + g]
-    d_0 = offset_nominal(K, m_tot, R_d, a_thrust)
+    if general:  # the nominal posture by iterations, warm-started from the measurement
+        d_0, R_B0, q_0 = offset_nominal_general(K, m_tot, R_d, a_thrust, R, m.q, post)
+    else:
+        d_0 = offset_nominal(K, m_tot, R_d, a_thrust)
     zero3 = [0.0, 0.0, 0.0]
     r_off = st["offset.ready"][0]
     o_y, o_dy, o_ddy = (_reset(r_off, st["offset.y"], d_0), _reset(r_off, st["offset.dy"], zero3),
                         _reset(r_off, st["offset.ddy"], zero3))
     o1_y, o1_dy, o1_ddy = (_reset(r_off, st["offset1.y"], d_0), _reset(r_off, st["offset1.dy"], zero3),
                            _reset(r_off, st["offset1.ddy"], zero3))
-    d_nom = offset_nominal(K, m_tot, R_d, _sub(a_thrust, o_ddy))
+    if general:  # pass 1 from pass 0's posture; its joint angles are the posture task's target
+        d_nom, _, q_nom = offset_nominal_general(K, m_tot, R_d, _sub(a_thrust, o_ddy), R_B0, q_0, post)
+    else:
+        d_nom = offset_nominal(K, m_tot, R_d, _sub(a_thrust, o_ddy))
     # Bound the tilt-induced part: on references faster than the offset's right-half-plane
     # zero it would ask for more than the thrust can give.
     corr = _sub(d_nom, d_0)
@@ -530,9 +746,14 @@ def coordinated_step(K: ChainConstants, g, values):
     # Rotational accelerations [domega_B (3), ddq (n)] from the EE angular acceleration
     # (domega_B + J_w ddq = b_a) and the body tilt about x_B, y_B (domega_x, domega_y given):
     # the first two rows leave J_w[0:2] ddq = b_a[0:2] - alpha_tilt_B, the third gives domega_z.
-    a_rot = _rotational_accelerations(m.J_w, b_a, alpha_tilt_B, n)
+    # Any other arm: the minimum-norm solution of the three EE rows plus the posture task in
+    # their null space.
+    if general:
+        a_rot = _rotational_accelerations_general(m, b_a, alpha_tilt_B, q_nom, post)
+    else:
+        a_rot = _rotational_accelerations(m.J_w, b_a, alpha_tilt_B, n)
 
-    Q = known_forces(m, sp)
+    Q = known_forces(m, sp, friction)
     u = torques(m, h, Q, f, a_rot)
     # V2 with this law's UAV attitude reference: the thrust along F_d, at the UAV's yaw.
     V1, V2, V3, V = lyapunov_terms(m, ref, thrust_attitude_reference(*F_d, atan2(R[3], R[0])),
@@ -569,11 +790,46 @@ def _rotational_accelerations(J_w, b_a, alpha_B, n):
     return [alpha_B[0], alpha_B[1], dwz, ddq0, ddq1]
 
 
+def _rotational_accelerations_general(m: _Model, b_a, alpha_B, q_nom, post):
+    """``[domega_B (3), ddq (n)]`` for any arm: ``domega_x, domega_y`` from the tilt loop;
+    ``y = [domega_z, ddq]`` solves the three EE rows ``A y = r``, ``A = [e_z | J_w]``, as
+    ``y = y0 + W^-1 A^T (A W^-1 A^T)^-1 (r - A y0)``: the posture acceleration ``y0`` acts only
+    in the null space of ``A`` (``A y = r`` whatever ``y0``). ``W`` is the metric of
+    :func:`nominal_posture` at the measured joints, so that the minimum-norm motion follows the
+    posture-optimal solution as it moves (to first order); ``y0`` a PD towards ``q_nom`` (offset_nominal's posture) with the
+    null-space velocity damped and a repulsion from the joint limits beyond ``q_nom``'s."""
+    n, J, q, dq = m.n, m.J_w, m.q, m.dq
+    kp, kd = post["kp"], post["kd"]
+    cols = [[0.0, 0.0, 1.0]] + [[J[i], J[n + i], J[2 * n + i]] for i in range(n)]
+    w = [YAW_WEIGHT] + posture_step(q, post)[1]
+    y0 = [-(kd * m.xi[5])]
+    k_lim = LIMIT_STIFFNESS / fmax(post["margin"], MARGIN_MIN)
+    for i in range(n):
+        lo, hi, mg = post["q_lower"][i], post["q_upper"][i], post["margin"]
+        o, u = limit_depth(q[i], lo, hi, mg)
+        o_n, u_n = limit_depth(q_nom[i], lo, hi, mg)
+        rep = k_lim * ((o_n * o_n - u_n * u_n) - (o * o - u * u))
+        y0.append(kp * ((q_nom[i] - q[i]) + rep) - kd * dq[i])
+    r = [b_a[0] - alpha_B[0], b_a[1] - alpha_B[1], b_a[2]]
+    for k in range(n + 1):
+        r = [r[a] - cols[k][a] * y0[k] for a in range(3)]
+    S = [0.0] * 9
+    for k in range(n + 1):
+        S = [S[3 * a + c] + cols[k][a] * cols[k][c] / w[k] for a in range(3) for c in range(3)]
+    lam = ACC_DAMPING * (S[0] + S[4] + S[8])
+    S = [S[k] + (lam if k in (0, 4, 8) else 0.0) for k in range(9)]
+    mu = _cholesky_solve3(S, r)
+    y = [y0[k] + _dot(cols[k], mu) / w[k] for k in range(n + 1)]
+    return [alpha_B[0], alpha_B[1]] + y
+
+
 def decoupled_step(K: ChainConstants, g, values):
     """One step of the decoupled baseline (docs/controller.md); arguments and result as
     :func:`coordinated_step`."""
     n = K.n
-    meas, ref, st, gp, sp, co = _unpack(values, n, DECOUPLED_STATE, DECOUPLED_GAINS, DECOUPLED_COEFFS)
+    require_roll_tilt(K, "decoupled (mode 2)")
+    meas, ref, st, gp, sp, co = _unpack(values, n, DECOUPLED_STATE, DECOUPLED_GAINS, DECOUPLED_COEFFS,
+                                        arm_friction_gains(n))
     m_tot = K.total_mass
     m = _Model(K, g, meas)
     R = m.R
@@ -669,7 +925,8 @@ def state_input_size(n: int, mode: str) -> int:
     return 13 + 2 * n + 18 + layout_size(_LAYOUTS[mode][0])
 
 
-def law_source(K: ChainConstants, g: float, mode: str, gains) -> "codegen.KernelSource":
+def law_source(K: ChainConstants, g: float, mode: str, gains,
+               general: bool | None = None) -> "codegen.KernelSource":
     """Trace the control step of ``mode`` for the structure of ``K`` and of ``gains``.
 
     The kernel ``<mode>_step(x)`` takes the run-time inputs ``x`` (measurement, reference,
@@ -677,15 +934,16 @@ def law_source(K: ChainConstants, g: float, mode: str, gains) -> "codegen.Kernel
     (:meth:`ChainConstants.vector` of the controller's model, with ``g``) and ``gains`` (the
     gains, the shared model scalars and the filter coefficients for the step, in the layout
     of the module docstring). It returns the flat outputs: bit for bit the float law run on
-    the same numbers.
+    the same numbers. ``general`` (coordinated only) as :func:`coordinated_step`'s.
     """
     tr = codegen.Tracer()
     Ks, gs = K.traced(tr, g)
     x = tr.inputs("x", state_input_size(K.n, mode))
     gains = [1.0 if i in _UNFOLDED.get(mode, ()) else v for i, v in enumerate(gains)]
     k = tr.constants("gains", gains)
-    return tr.kernel(kernel_name(mode), [("x", x)], STEPS[mode](Ks, gs, x + k),
-                     [("chain", None), ("gains", None)])
+    step = STEPS[mode]
+    out = step(Ks, gs, x + k) if general is None else step(Ks, gs, x + k, general=general)
+    return tr.kernel(kernel_name(mode), [("x", x)], out, [("chain", None), ("gains", None)])
 
 
 # Kernel libraries by (mode, chain structure, zero slots of the gains, backend): each traced
@@ -697,17 +955,28 @@ def _zeros(v) -> tuple:
     return tuple(i for i, x in enumerate(v) if x == 0.0)
 
 
-def law_library(K: ChainConstants, g: float, mode: str, gains, backend: str | None = None):
+def law_library(K: ChainConstants, g: float, mode: str, gains, backend: str | None = None,
+                general: bool | None = None):
     """The :class:`~uavarm_core.codegen.KernelLibrary` of ``mode``'s step for the structure of
     ``K`` and ``gains`` (traced on first use, then cached in the process)."""
     want = backend or codegen.backend_choice()
-    key = (mode, K.structure(g), _zeros(gains), want)
+    key = (mode, K.structure(g), _zeros(gains), len(gains), want, general)
     lib = _LIBRARIES.get(key)
     if lib is None:
-        lib = codegen.KernelLibrary([law_source(K, g, mode, gains)], tag=f"control-{mode}-n{K.n}",
-                                    backend=want)
+        tag = f"control-{mode}-n{K.n}" + ("-general" if general else "")
+        lib = codegen.KernelLibrary([law_source(K, g, mode, gains, general)], tag=tag, backend=want)
         _LIBRARIES[key] = lib
     return lib
+
+
+def finite_gains(gains) -> list:
+    """``gains`` as floats with an infinite joint limit as ``+-LIMIT_INF`` (a generated
+    kernel's constants are finite; only the limits may be infinite, and they act the same)."""
+    out = []
+    for v in gains:
+        v = float(v)
+        out.append(math.copysign(LIMIT_INF, v) if math.isinf(v) else v)
+    return out
 
 
 class LawKernel:
@@ -727,6 +996,9 @@ class LawKernel:
         (:func:`uavarm_core.codegen.backend_choice`).
     library : uavarm_core.codegen.KernelLibrary, optional
         Kernels to use when they fit (an FMU's shipped ones); otherwise the law is traced.
+    general : bool, optional
+        Coordinated mode: force the general path (True) on the roll-tilt wrist; None decides
+        from the chain (:func:`coordinated_step`).
 
     Attributes
     ----------
@@ -739,8 +1011,14 @@ class LawKernel:
     """
 
     def __init__(self, K: ChainConstants, g: float, mode: str, gains, backend: str | None = None,
-                 library=None):
+                 library=None, general: bool | None = None):
         self.K, self.g, self.mode = K, float(g), mode
+        self.general = general if mode == "coordinated" else None
+        # Refuse an arm the law cannot serve before anything is traced or bound.
+        if mode == "coordinated" and K.n < 2:
+            coordinated_step(K, g, [])
+        elif mode != "coordinated":
+            require_roll_tilt(K, f"{mode} (mode {1 if mode == 'paper' else 2})")
         self._want = None if backend in (None, "auto") else backend
         self._chain = K.vector(self.g)
         self.note = ""
@@ -748,7 +1026,7 @@ class LawKernel:
         if backend == "reference":
             self.lib, self.backend, self.origin = None, "reference", "reference"
             return
-        if library is not None:
+        if library is not None and self.general is None:
             try:
                 if kernel_name(mode) not in library.sources:
                     raise codegen.StructureError(f"no kernel {kernel_name(mode)} in {library.tag}")
@@ -758,20 +1036,22 @@ class LawKernel:
                 return
             except codegen.StructureError as exc:
                 self.note = str(exc)
-        self.lib = law_library(K, self.g, mode, gains, self._want)
+        self.lib = law_library(K, self.g, mode, finite_gains(gains), self._want, self.general)
         self.backend, self.origin = self.lib.backend, "traced"
 
     def bind(self, gains):
         """``f(x) -> outputs`` with ``gains`` bound; ``x`` the run-time inputs."""
-        gains = [float(v) for v in gains]
+        gains = finite_gains(gains) if self.lib is not None else [float(v) for v in gains]
         if self._first is not None and self._first[0] == gains:
             return self._first[1]
         if self.lib is None:
             step, K, g = STEPS[self.mode], self.K, self.g
+            if self.general is not None:
+                return lambda x: step(K, g, x + gains, general=self.general)
             return lambda x: step(K, g, x + gains)
         try:
             return self.lib.bind(kernel_name(self.mode), chain=self._chain, gains=gains)
         except codegen.StructureError:
             # A zero the kernel folded is nonzero here: a kernel for this structure.
-            self.lib = law_library(self.K, self.g, self.mode, gains, self._want)
+            self.lib = law_library(self.K, self.g, self.mode, gains, self._want, self.general)
             return self.lib.bind(kernel_name(self.mode), chain=self._chain, gains=gains)

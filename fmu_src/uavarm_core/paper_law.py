@@ -287,7 +287,9 @@ def paper_step(K: ChainConstants, g, values):
         ``dt`` with the inputs held (:func:`advance_attitude_reference`, 1.0).
     """
     n = K.n
-    meas, ref, st, gp, sp, _ = law._unpack(values, n, PAPER_STATE, PAPER_GAINS, PAPER_COEFFS)
+    law.require_roll_tilt(K, "paper (mode 1)")
+    meas, ref, st, gp, sp, co = law._unpack(values, n, PAPER_STATE, PAPER_GAINS, PAPER_COEFFS,
+                                            law.arm_friction_gains(n))
     m = law._Model(K, g, meas)
     R, xi, nv = m.R, m.xi, m.nv
     omega = meas["omega"]
@@ -318,7 +320,7 @@ def paper_step(K: ChainConstants, g, values):
     acc = right_inverse_times(D, L, rhs)
     C_xi = coriolis_times_rec(K, m.q, xi, xi_hat)
     damp = [sp["drag.lin.x"], sp["drag.lin.y"], sp["drag.lin.z"], sp["drag.rot.x"], sp["drag.rot.y"],
-            sp["drag.rot.z"]] + [sp["arm.friction"]] * n
+            sp["drag.rot.z"]] + co.get("friction", [sp["arm.friction"]] * n)
     G = m.gravity()
     tau = [C_xi[i] + damp[i] * xi_hat[i] + G[i] + _dot(m.M[i], acc) for i in range(nv)]  # eq. 52
     u = tau[2:]                                                                  # B_u^+ tau (eq. 3)

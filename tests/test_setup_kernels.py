@@ -91,7 +91,8 @@ def test_plant_setup_reads_the_plant_fmu_parameters_in_value_reference_order(pla
     s, _ = plant_setup
     assert s.params == fmi_support.plant_spec().names("parameter")
     assert all(v.kind == "Real" for v in fmi_support.plant_spec().variables if v.causality == "parameter")
-    assert s.layout == (("chain", 0, 86), ("plant", 86, 8), ("rotor", 94, 33))
+    # plant: the drag (6), per joint friction, torque limit, rate, lower and upper limit (5 x 2)
+    assert s.layout == (("chain", 0, 86), ("plant", 86, 16), ("rotor", 102, 33))
     assert [k.inputs for k in s.kernels] == [(("p", 48),), (("p", 48),), (("p", 48), ("h", 1))]
     assert all(k.constants == () for k in s.kernels)
 
@@ -125,7 +126,7 @@ def test_the_plant_binds_what_the_chain_and_rotor_objects_compute():
         r = p.rotor
         assert c["chain"] == ChainConstants(arm_chain(p)).vector(p.g)
         assert c["rotor"] == RotorSet(r.L, r.kappa, r.f_max, r.tau_m).constants()
-        assert c["plant"] == P._plant_constants(p)
+        assert c["plant"] == P._plant_constants(p, 2)
 
 
 def test_plant_constants_equal_the_numpy_computation_they_replaced():
@@ -172,16 +173,18 @@ def test_folded_slots_of_the_default_arm_depend_on_no_parameter(plant_setup):
 
 def test_the_dependency_table_names_the_parameters_a_slot_comes_from():
     tr = codegen.Tracer()
-    p, value = P._traced_params(tr)
+    p, value = P._traced_params(tr, P.PLANT_PARAMS)
     c = P.plant_constants_rec(value)
-    deps = dict(zip(range(127), tr.dependencies(c["chain"] + c["plant"] + c["rotor"])))
+    deps = dict(zip(range(135), tr.dependencies(c["chain"] + c["plant"] + c["rotor"])))
     name = lambda i: tuple(P.PLANT_PARAMS[j] for _, j in deps[i])
     assert name(0) == ("body.I.xx",)                     # frame 0 inertia xx
     assert set(name(21)) == {"arm.c1", "arm.m1", "arm.I1.xx"}  # frame 1: I1.xx + m1 c1^2
     assert name(84) == ("body.m", "arm.m1", "arm.m2", "payload.m")  # total mass
     assert name(85) == ("g",)
-    assert set(name(94 + 16 + 1)) == {"rotor.L"}         # A^-1 [0][1] = A0^-1[0][1] / L
-    assert name(86 + 7) == ("arm.tau_max",)
+    assert set(name(102 + 16 + 1)) == {"rotor.L"}        # A^-1 [0][1] = A0^-1[0][1] / L
+    assert name(86 + 6) == name(86 + 7) == ("arm.friction",)  # per joint, from one parameter
+    assert name(86 + 8) == name(86 + 9) == ("arm.tau_max",)
+    assert name(86 + 10) == ()                           # the joints' limits: constants
 
 
 @pytest.mark.parametrize("name, value", [("arm.d0", 0.0), ("payload.m", 0.5), ("rotor.tau_m", 0.03),

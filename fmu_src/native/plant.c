@@ -32,7 +32,7 @@ static void param_vector(const ModelInstance *inst, double *p) {
 
 /* PlantModel._check_state: why the state x (STATE_SIZE values) at t is outside the model's
  * validity, or 0. */
-static int check_state(const double *x, double t, char *why, size_t size) {
+static int check_state(const double *x, const double *plant, double t, char *why, size_t size) {
     char bad[512] = "";
     int n_bad = 0;
     for (int i = 0; i < STATE_SIZE; i++)
@@ -43,7 +43,7 @@ static int check_state(const double *x, double t, char *why, size_t size) {
         return 1;
     }
     const int v = 7 + N_JOINTS, w = 10 + N_JOINTS, dq = 13 + N_JOINTS;
-    double speed = 0.0, rate = 0.0, dist = 0.0, jrate = 0.0;
+    double speed = 0.0, rate = 0.0, dist = 0.0;
     for (int i = 0; i < 3; i++) {
         speed += x[v + i] * x[v + i];
         rate += x[w + i] * x[w + i];
@@ -52,8 +52,8 @@ static int check_state(const double *x, double t, char *why, size_t size) {
     speed = sqrt(speed);
     rate = sqrt(rate);
     dist = sqrt(dist);
-    for (int i = 0; i < N_JOINTS; i++)
-        jrate = fmax(jrate, fabs(x[dq + i]));
+    /* The joints' limits (plant.joint_limits): rate, lower, upper, N_JOINTS each. */
+    const double *rate_max = plant + JOINT_LIMITS_AT, *lower = rate_max + N_JOINTS, *upper = lower + N_JOINTS;
     const struct {
         const char *what;
         double val, lim;
@@ -61,13 +61,28 @@ static int check_state(const double *x, double t, char *why, size_t size) {
     } checks[] = {
         {"body speed", speed, MAX_SPEED, "m/s"},
         {"body angular rate", rate, MAX_BODY_RATE, "rad/s"},
-        {"joint rate", jrate, MAX_JOINT_RATE, "rad/s"},
-        {"distance from the origin", dist, MAX_DISTANCE, "m"},
     };
     for (size_t i = 0; i < sizeof(checks) / sizeof(checks[0]); i++)
         if (checks[i].val > checks[i].lim) {
             snprintf(why, size, "%s %.4g %s exceeds the model's validity limit %g %s at t = %.6g s", checks[i].what,
                      checks[i].val, checks[i].unit, checks[i].lim, checks[i].unit, t);
+            return 1;
+        }
+    for (int i = 0; i < N_JOINTS; i++)
+        if (fabs(x[dq + i]) > rate_max[i]) {
+            snprintf(why, size, "joint rate of joint %d (%s) %.4g rad/s exceeds the model's validity limit %g rad/s "
+                     "at t = %.6g s", i + 1, JOINT_NAMES[i], fabs(x[dq + i]), rate_max[i], t);
+            return 1;
+        }
+    if (dist > MAX_DISTANCE) {
+        snprintf(why, size, "distance from the origin %.4g m exceeds the model's validity limit %g m at t = %.6g s",
+                 dist, MAX_DISTANCE, t);
+        return 1;
+    }
+    for (int i = 0; i < N_JOINTS; i++)
+        if (!(lower[i] <= x[7 + i] && x[7 + i] <= upper[i])) {
+            snprintf(why, size, "angle of joint %d (%s) %.6g rad leaves its limits [%g, %g] rad at t = %.6g s", i + 1,
+                     JOINT_NAMES[i], x[7 + i], lower[i], upper[i], t);
             return 1;
         }
     return 0;
@@ -100,7 +115,7 @@ static int build(ModelInstance *inst, Plant *m) {
     }
     uavarm_k_plant_initial(p, m->s);
     m->t = 0.0; /* PlantModel.reset checks the initial state at t = 0 */
-    if (check_state(m->s, m->t, m->why, sizeof(m->why))) {
+    if (check_state(m->s, m->k + SETUP_PLANT_AT, m->t, m->why, sizeof(m->why))) {
         m->state_refused = 1;
         return 0;
     }
@@ -198,11 +213,10 @@ fmi2Status model_do_step(ModelInstance *inst, double t, double dt) {
             uavarm_k_step_force(s, c, chain, plant, rotor, r);
         else
             uavarm_k_step_free(s, c, chain, plant, rotor, r);
-        const double *e = r + N_S; /* speed, rate, distance, joint rate, sum of squares */
-        if (!(e[0] <= MAX_SPEED && e[1] <= MAX_BODY_RATE && e[3] <= MAX_JOINT_RATE && e[2] <= MAX_DISTANCE &&
-              e[4] < INFINITY)) {
+        const double *e = r + N_S; /* speed, rate, distance, joints' excess over their limits, sum of squares */
+        if (!(e[0] <= MAX_SPEED && e[1] <= MAX_BODY_RATE && e[3] <= 0.0 && e[2] <= MAX_DISTANCE && e[4] < INFINITY)) {
             char why[1024];
-            if (check_state(r, m->t + (k + 1) * m->tail[0], why, sizeof(why))) {
+            if (check_state(r, plant, m->t + (k + 1) * m->tail[0], why, sizeof(why))) {
                 inst_error(inst, "step from t = %s s by h = %s s refused: %s; state unchanged", TIME(t), REPR(dt), why);
                 return fmi2Error;
             }

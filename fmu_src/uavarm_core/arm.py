@@ -115,9 +115,25 @@ class Arm:
     def is_paper(self) -> bool:
         return self.kind == "paper"
 
+    @property
+    def is_roll_tilt(self) -> bool:
+        """The roll-tilt wrist: two joints about x_B, then y (the default arm, or a URDF of it):
+        every control law runs on it, with its closed forms (docs/controller.md)."""
+        if self.is_paper:
+            return True
+        return (self.n == 2 and [float(x) for x in self.links[0].axis] == [1.0, 0.0, 0.0]
+                and [float(x) for x in self.links[1].axis] == [0.0, 1.0, 0.0])
+
     def joint_names(self) -> tuple:
         """The URDF joint names (the default arm: ``roll``, ``tilt``)."""
         return ("roll", "tilt") if self.is_paper else tuple(j.name for j in self.joints)
+
+    def neutral(self) -> tuple:
+        """The neutral posture [rad]: each joint at 0 where its limits allow, else mid-range (the
+        default ``init.q<k>`` and the posture the controller returns to)."""
+        if self.is_paper:
+            return (0.0, 0.0)
+        return tuple(0.0 if j.lower <= 0.0 <= j.upper else 0.5 * (j.lower + j.upper) for j in self.joints)
 
     # ------------------------------------------------------------------ JSON
     def to_dict(self) -> dict:

@@ -8,10 +8,12 @@ frame, obtained from frame i-1 by translating by ``offset`` and rotating by ``q_
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .params import ModelParams
+if TYPE_CHECKING:
+    from .params import ModelParams
 
 
 @dataclass(frozen=True)
@@ -92,8 +94,16 @@ EY = np.array([0.0, 1.0, 0.0])
 EZ = np.array([0.0, 0.0, 1.0])
 
 
-def arm_chain(p: ModelParams) -> Chain:
-    """The default roll-tilt wrist of docs/model.md ("The arm") from the model parameters."""
+def arm_chain(p: "ModelParams") -> Chain:
+    """The arm's chain from the model parameters: the default roll-tilt wrist of docs/model.md
+    ("The arm"), or a URDF arm (:meth:`uavarm_core.arm.Arm.chain`) with the parameters' body and
+    payload."""
+    from .params import arm_of
+
+    arm = arm_of(p)
+    if not arm.is_paper:
+        I = p.body.I
+        return arm.chain(p.body.m, (I.xx, I.yy, I.zz), p.payload.m)
     a = p.arm
     links = (
         Link(np.array([0.0, 0.0, -a.d0]), EX, a.m1, np.array([0.0, 0.0, -a.c1]),
@@ -110,12 +120,25 @@ def arm_chain(p: ModelParams) -> Chain:
     )
 
 
-def arm_description(value) -> dict:
-    """The default arm's numbers (:func:`arm_chain`) in the form of
+def arm_description(value, arm=None) -> dict:
+    """The arm's numbers (:func:`arm_chain`) in the form of
     :func:`uavarm_core.fastdyn.chain_description`, from ``value(name)``: the model parameter of
     that dotted name, a float or a traced scalar (the parameter -> constants kernels trace
     this with the parameters as inputs; on floats it gives the numbers of
-    ``chain_description(arm_chain(p))`` exactly)."""
+    ``chain_description(arm_chain(p))`` exactly). ``arm`` (:class:`uavarm_core.arm.Arm`, default
+    the paper's arm): a URDF arm's links are its fixed numbers, only the body and the payload
+    come from ``value``."""
+    if arm is not None and not arm.is_paper:
+        from .fastdyn import chain_description
+
+        desc = chain_description(arm.chain(1.0, (1.0, 1.0, 1.0), 0.0))
+        desc["body_mass"] = value("body.m")
+        J = [list(row) for row in desc["body_inertia"]]
+        for k, key in enumerate(("xx", "yy", "zz")):
+            J[k][k] = value(f"body.I.{key}")
+        desc["body_inertia"] = J
+        desc["payload_mass"] = value("payload.m")
+        return desc
 
     def diag(prefix):
         return [[value(f"{prefix}.xx"), 0.0, 0.0], [0.0, value(f"{prefix}.yy"), 0.0],

@@ -5,8 +5,12 @@ the README's parameter table are generated from these classes (docs/model.md, "P
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+from dataclasses import dataclass, make_dataclass
+from functools import lru_cache
+from typing import NamedTuple
 
+from .arm import PAPER_ARM, Arm
 from .paramtools import (ParameterError, Rule, check_rules, finite_rules, group, iter_params, param,
                          rules_source, vector)
 
@@ -147,11 +151,17 @@ def _inertia_rules(prefix: str) -> list:
     return rules
 
 
-def _model_rules() -> list:
+def _model_rules(arm: Arm = PAPER_ARM) -> list:
     """The rules of the model parameters after their finiteness (:func:`validate_model_params`)."""
     rules = []
-    for name in _POSITIVE:
-        if name in _NON_NEGATIVE:
+    positive, non_negative = _POSITIVE, _NON_NEGATIVE
+    if not arm.is_paper:
+        joints = [f"q{k}" for k in range(1, arm.n + 1)]
+        positive = tuple(x for x in _POSITIVE if not x.startswith("arm.")) + tuple(
+            f"arm.{what}.{j}" for what in ("friction", "tau_max") for j in joints)
+        non_negative = _NON_NEGATIVE + tuple(f"arm.friction.{j}" for j in joints)
+    for name in positive:
+        if name in non_negative:
             rules.append(Rule((name,), lambda v: v >= 0.0, f"{name} = {{0}}: must be non-negative"))
         else:
             rules.append(Rule((name,), lambda v: v > 0.0, f"{name} = {{0}}: must be positive"))
@@ -159,10 +169,11 @@ def _model_rules() -> list:
         for grp in ("lin", "rot"):
             rules.append(Rule((f"drag.{grp}.{k}",), lambda v: v >= 0.0,
                               f"drag.{grp}.{k} = {{0}}: drag coefficients must be non-negative"))
-    for i in (1, 2):
-        rules.append(Rule((f"arm.c{i}", f"arm.l{i}"), lambda c, l: (c >= 0.0, c <= l),
-                          f"arm.c{i} = {{0}}: the CoM must lie on the link, in [0, arm.l{i} = {{1}}]"))
-    for prefix in ("body.I", "arm.I1", "arm.I2"):
+    if arm.is_paper:
+        for i in (1, 2):
+            rules.append(Rule((f"arm.c{i}", f"arm.l{i}"), lambda c, l: (c >= 0.0, c <= l),
+                              f"arm.c{i} = {{0}}: the CoM must lie on the link, in [0, arm.l{i} = {{1}}]"))
+    for prefix in ("body.I", "arm.I1", "arm.I2") if arm.is_paper else ("body.I",):
         rules += _inertia_rules(prefix)
     return rules
 
@@ -170,16 +181,127 @@ def _model_rules() -> list:
 # The declarative rules (paramtools.Rule; format in paramtools' docstring), in the order they
 # are checked: every Real finite, then the model's own rules (then, for the plant, the solver's).
 MODEL_RULES = tuple(_model_rules())
-PLANT_RULES = tuple(finite_rules(PlantParams()) + list(MODEL_RULES) + [
-    Rule(("solver.h_max",), lambda h: (h > 0.0, h <= H_MAX_LIMIT),
-         f"solver.h_max = {{0}}: must be in (0, {H_MAX_LIMIT}] s")])
+_H_MAX_RULE = Rule(("solver.h_max",), lambda h: (h > 0.0, h <= H_MAX_LIMIT),
+                   f"solver.h_max = {{0}}: must be in (0, {H_MAX_LIMIT}] s")
+PLANT_RULES = tuple(finite_rules(PlantParams()) + list(MODEL_RULES) + [_H_MAX_RULE])
 
 
-def plant_rules_source():
-    """:data:`PLANT_RULES` as the kernel ``plant_rules(p) -> [1.0 if rule k holds else 0.0]``
-    over the plant FMU's parameters in value-reference order
-    (:func:`uavarm_core.paramtools.rules_source`)."""
-    return rules_source("plant_rules", PLANT_RULES, [i.name for i in iter_params(PlantParams())])
+def plant_rules_source(arm: Arm = PAPER_ARM):
+    """The plant's rules (:data:`PLANT_RULES` for the default arm) as the kernel
+    ``plant_rules(p) -> [1.0 if rule k holds else 0.0]`` over the plant FMU's parameters in
+    value-reference order (:func:`uavarm_core.paramtools.rules_source`)."""
+    mc = model_classes(arm)
+    return rules_source("plant_rules", mc.plant_rules, [i.name for i in iter_params(mc.PlantParams())])
+
+
+# ---------------------------------------------------------------------------------------------
+# The parameter classes of a URDF arm (docs/arms.md, "Parameters")
+# ---------------------------------------------------------------------------------------------
+
+class ModelClasses(NamedTuple):
+    """The parameter classes and rule tables of the FMUs built for one arm.
+
+    For :data:`~.arm.PAPER_ARM` these are this module's classes and tables. For a URDF arm the
+    ``arm`` group holds the per-joint ``friction.q<k>`` and ``tau_max.q<k>`` (the arm's geometry
+    is fixed by its URDF), ``init`` has ``q1..qn`` and ``dq1..dqn``, and ``body`` defaults to the
+    URDF root link's mass and principal moments where it gives them.
+    """
+
+    arm: Arm
+    ArmParams: type
+    InitParams: type
+    ModelParams: type
+    PlantParams: type
+    model_rules: tuple
+    plant_rules: tuple
+
+
+def arm_of(params) -> Arm:
+    """The arm a parameter tree (ModelParams, PlantParams, ControllerParams, of any arm) is for."""
+    return getattr(type(params.arm), "ARM", PAPER_ARM)
+
+
+def joint_label(arm: Arm, k: int) -> str:
+    """``"joint 1 (roll)"``: joint ``k`` (from 1) and its name, for descriptions and messages."""
+    return f"joint {k} ({arm.joint_names()[k - 1]})"
+
+
+def _classes_name(arm: Arm, base: str) -> str:
+    return f"{base}_{abs(hash(arm)):x}"
+
+
+def _register(cls, module=__name__):
+    # Registered in this module under its unique name, so that the trees pickle by reference
+    # in any process that has read the same arm (a sweep's workers).
+    cls.__module__ = module
+    globals()[cls.__name__] = cls
+    return cls
+
+
+@lru_cache(maxsize=None)
+def model_classes(arm: Arm = PAPER_ARM) -> ModelClasses:
+    """The :class:`ModelClasses` of ``arm`` (the same objects on every call)."""
+    if arm.is_paper:
+        return ModelClasses(arm, ArmParams, InitParams, ModelParams, PlantParams, MODEL_RULES, PLANT_RULES)
+    n = arm.n
+    keys = tuple(f"q{k}" for k in range(1, n + 1))
+    labels = [joint_label(arm, k) for k in range(1, n + 1)]
+
+    def per_joint(base, defaults, unit, what):
+        fields = [(key, float, param(float(d), unit, f"{label}: {what}"))
+                  for key, d, label in zip(keys, defaults, labels)]
+        cls = make_dataclass(_classes_name(arm, base), fields, namespace={"__doc__": f"{what}, per joint."})
+        return _register(cls)
+
+    friction = per_joint("ArmFriction", [j.damping for j in arm.joints], "N.m.s/rad", "viscous friction")
+    tau_max = per_joint("ArmTauMax", [j.effort for j in arm.joints], "N.m", "torque limit (symmetric)")
+    arm_cls = _register(make_dataclass(
+        _classes_name(arm, "ArmParams"),
+        [("friction", friction, group(friction)), ("tau_max", tau_max, group(tau_max))],
+        namespace={"__doc__": f"The arm {arm.name} (URDF): per-joint friction and torque limit; "
+                              f"its geometry is fixed by the URDF."}))
+    arm_cls.ARM = arm
+
+    init_fields = [(f.name, f.type, group(f.default_factory)) for f in dataclasses.fields(InitParams)
+                   if f.name in ("p", "euler", "v", "omega")]
+    init_fields += [(f"q{k}", float, param(q0, "rad", f"initial {labels[k - 1]} angle"))
+                    for k, q0 in zip(range(1, n + 1), arm.neutral())]
+    init_fields += [(f"dq{k}", float, param(0.0, "rad/s", f"initial {labels[k - 1]} rate")) for k in range(1, n + 1)]
+    init_cls = _register(make_dataclass(_classes_name(arm, "InitParams"), init_fields,
+                                        namespace={"__doc__": InitParams.__doc__}))
+
+    body_cls = BodyParams
+    if arm.body_mass is not None:
+        I = arm.body_inertia
+        inertia = _register(vector(_classes_name(arm, "BodyInertia"), ("xx", "yy", "zz"), (I[0], I[4], I[8]),
+                                   "kg.m2", f"UAV body principal inertia about its CoM in B axes "
+                                            f"(URDF link {arm.root})", __name__))
+        body_cls = _register(make_dataclass(_classes_name(arm, "BodyParams"), [
+            ("m", float, param(float(arm.body_mass), "kg", f"UAV body mass (URDF link {arm.root})")),
+            ("I", inertia, group(inertia))], namespace={"__doc__": BodyParams.__doc__}))
+
+    def model_fields():
+        out = []
+        for f in dataclasses.fields(ModelParams):
+            if f.name == "arm":
+                out.append(("arm", arm_cls, group(arm_cls)))
+            elif f.name == "body":
+                out.append(("body", body_cls, group(body_cls)))
+            elif f.default_factory is not dataclasses.MISSING:
+                out.append((f.name, f.type, group(f.default_factory)))
+            else:
+                out.append((f.name, f.type, dataclasses.field(default=f.default, metadata=f.metadata)))
+        return out
+
+    model_cls = _register(make_dataclass(_classes_name(arm, "ModelParams"), model_fields(),
+                                         namespace={"__doc__": ModelParams.__doc__}))
+    plant_cls = _register(make_dataclass(
+        _classes_name(arm, "PlantParams"),
+        model_fields() + [("solver", SolverParams, group(SolverParams)), ("init", init_cls, group(init_cls))],
+        namespace={"__doc__": PlantParams.__doc__}))
+    model_rules = tuple(_model_rules(arm))
+    plant_rules = tuple(finite_rules(plant_cls()) + list(model_rules) + [_H_MAX_RULE])
+    return ModelClasses(arm, arm_cls, init_cls, model_cls, plant_cls, model_rules, plant_rules)
 
 
 def validate_model_params(p: ModelParams) -> None:
@@ -192,9 +314,9 @@ def validate_model_params(p: ModelParams) -> None:
         Naming the first offending parameter and why it is wrong.
     """
     check_rules(finite_rules(p), p)
-    check_rules(MODEL_RULES, p)
+    check_rules(model_classes(arm_of(p)).model_rules, p)
 
 
 def validate_plant_params(p: PlantParams) -> None:
-    """:data:`PLANT_RULES`: :func:`validate_model_params` plus the solver parameters."""
-    check_rules(PLANT_RULES, p)
+    """:data:`PLANT_RULES` (the arm's): :func:`validate_model_params` plus the solver parameters."""
+    check_rules(model_classes(arm_of(p)).plant_rules, p)

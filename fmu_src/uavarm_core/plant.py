@@ -26,7 +26,8 @@ from . import codegen, scalar, signals
 from .chain import Chain, arm_chain, arm_description
 from .fastdyn import (ChainConstants, FastDynamics, articulated_body_accel, chain_numbers_rec,
                       chain_vector_of, energy_rec, tool_kinematics_rec)
-from .params import PlantParams, validate_plant_params
+from .arm import PAPER_ARM, Arm
+from .params import PlantParams, arm_of, joint_label, model_classes, validate_plant_params
 from .paramtools import get_param, iter_params
 from .rotors import RotorSet, command_rec, decay_rec, lag_rec, rotor_constants_rec, wrench_rec
 
@@ -34,8 +35,10 @@ from .rotors import RotorSet, command_rec, decay_rec, lag_rec, rotor_constants_r
 # step) no longer describe a flying arm, so the step ends with an error instead of going on.
 MAX_SPEED = 100.0        # m/s, body linear speed
 MAX_BODY_RATE = 200.0    # rad/s, body angular rate
-MAX_JOINT_RATE = 500.0   # rad/s
+MAX_JOINT_RATE = 500.0   # rad/s, and a URDF arm's velocity limits where they are lower
 MAX_DISTANCE = 1.0e5     # m from the world origin
+# A joint without position limits (continuous, or the default arm's): a bound no state reaches.
+NO_LIMIT = 1.0e300       # rad
 # |cos(theta_E)| floor for the EE Euler rates at the EE pitch singularity (reported, not used).
 EULER_COS_FLOOR = 1e-9
 
@@ -110,8 +113,9 @@ def plant_derivative(accel, cp, layout: StateLayout, x, wrench, tau_joint, wind,
     ----------
     accel : callable
         ``accel(R, q, xi, tau, f_ext) -> dxi/dt`` (e.g. :meth:`FastDynamics.accel`).
-    cp : sequence of 7 scalars
-        ``[drag.lin.x, .y, .z (N.s/m), drag.rot.x, .y, .z (N.m.s/rad), arm.friction (N.m.s/rad)]``.
+    cp : sequence of at least 6 + n scalars
+        ``[drag.lin.x, .y, .z (N.s/m), drag.rot.x, .y, .z (N.m.s/rad)]``, then each joint's
+        viscous friction [N.m.s/rad] (:func:`plant_cp_names`).
     layout : StateLayout
     x : sequence of ``layout.size`` scalars
     wrench : 4 scalars, ``[f (N), tau_x, tau_y, tau_z (N.m)]`` from the rotors
@@ -134,11 +138,10 @@ def plant_derivative(accel, cp, layout: StateLayout, x, wrench, tau_joint, wind,
     ax = vx - (R[0] * wind[0] + R[3] * wind[1] + R[6] * wind[2])
     ay = vy - (R[1] * wind[0] + R[4] * wind[1] + R[7] * wind[2])
     az = vz - (R[2] * wind[0] + R[5] * wind[1] + R[8] * wind[2])
-    fr = cp[6]
     tau = [
         -cp[0] * ax, -cp[1] * ay, f - cp[2] * az,
         tx - cp[3] * wx, ty - cp[4] * wy, tz - cp[5] * wz,
-    ] + [tau_joint[i] - fr * dq[i] for i in range(layout.n)]
+    ] + [tau_joint[i] - cp[6 + i] * dq[i] for i in range(layout.n)]
     dxi = accel(R, q, xi, tau, f_ext)
     dp = [
         R[0] * vx + R[1] * vy + R[2] * vz,
@@ -212,14 +215,36 @@ def output_names(n: int) -> tuple[str, ...]:
     return names[:i] + joints + names[j:]
 
 
-# The plant's constants ``cp`` (plant_substep): drag, joint friction and the joint torque limit.
-PLANT_CP = ("drag.lin.x", "drag.lin.y", "drag.lin.z", "drag.rot.x", "drag.rot.y", "drag.rot.z",
-            "arm.friction", "arm.tau_max")
+_DRAG = ("drag.lin.x", "drag.lin.y", "drag.lin.z", "drag.rot.x", "drag.rot.y", "drag.rot.z")
 
 
-def _plant_constants(params: PlantParams) -> list:
-    """``cp`` of :func:`plant_substep`: drag, joint friction and the joint torque limit."""
-    return [float(get_param(params, k)) for k in PLANT_CP]
+def plant_cp_names(arm: Arm = PAPER_ARM, n: int | None = None) -> tuple[str, ...]:
+    """The parameters at the head of the plant's constants ``cp`` (:func:`plant_substep`): the
+    drag, each joint's friction and each joint's torque limit. The default arm has one
+    ``arm.friction`` and one ``arm.tau_max`` for its ``n`` joints (2, or a chain's)."""
+    if arm.is_paper:
+        n = 2 if n is None else n
+        return _DRAG + ("arm.friction",) * n + ("arm.tau_max",) * n
+    keys = [f"q{k}" for k in range(1, arm.n + 1)]
+    return _DRAG + tuple(f"arm.friction.{k}" for k in keys) + tuple(f"arm.tau_max.{k}" for k in keys)
+
+
+def joint_limits(arm: Arm = PAPER_ARM, n: int | None = None) -> list[float]:
+    """The tail of ``cp``: each joint's velocity limit [rad/s] (at most :data:`MAX_JOINT_RATE`),
+    then its lower and its upper position limit [rad] (:data:`NO_LIMIT` where there is none)."""
+    if arm.is_paper:
+        n = 2 if n is None else n
+        return [MAX_JOINT_RATE] * n + [-NO_LIMIT] * n + [NO_LIMIT] * n
+    clip = lambda x: max(-NO_LIMIT, min(NO_LIMIT, float(x)))
+    return ([min(MAX_JOINT_RATE, float(j.velocity)) for j in arm.joints]
+            + [clip(j.lower) for j in arm.joints] + [clip(j.upper) for j in arm.joints])
+
+
+def _plant_constants(params: PlantParams, n: int) -> list:
+    """``cp`` of :func:`plant_substep` for ``n`` joints: drag, each joint's friction and torque
+    limit, then :func:`joint_limits`."""
+    arm = arm_of(params)
+    return [float(get_param(params, k)) for k in plant_cp_names(arm, n)] + joint_limits(arm, n)
 
 
 def _step_input_layout(n: int):
@@ -239,8 +264,9 @@ def plant_substep(accel, cp, rc, layout: StateLayout, s, c):
     ----------
     accel : callable
         ``accel(R, q, xi, tau, f_ext) -> dxi/dt``.
-    cp : sequence of 8 scalars
-        ``cp`` of :func:`plant_derivative` and then ``arm.tau_max`` (N.m).
+    cp : sequence of 6 + 5 n scalars
+        The drag and the joints' friction (:func:`plant_derivative`), the joints' torque limits
+        [N.m], then their velocity, lower and upper limits (:func:`joint_limits`).
     rc : sequence of 33 scalars
         :meth:`RotorSet.constants`: ``A``, ``A^-1`` (row-major) and ``rotor.f_max`` (N).
     layout : StateLayout
@@ -256,8 +282,9 @@ def plant_substep(accel, cp, rc, layout: StateLayout, s, c):
     -------
     list of ``layout.size + 4 + N_ENVELOPE`` scalars
         The state and thrusts after the step, then the body speed [m/s], body rate [rad/s],
-        distance from the origin [m], largest joint rate [rad/s] and the sum of squares of the
-        state (not finite when the state is not).
+        distance from the origin [m], the joints' largest excess over their limits (a rate
+        over its limit, an angle beyond its range; <= 0 inside them) and the sum of squares of
+        the state (not finite when the state is not).
     """
     size = layout.size
     x, thrust = list(s[:size]), list(s[size:size + 4])
@@ -265,8 +292,9 @@ def plant_substep(accel, cp, rc, layout: StateLayout, s, c):
     u, wind, f_ext, h = c[su], c[sw], c[sf], c[ih]
     A, A_inv = [rc[0:4], rc[4:8], rc[8:12], rc[12:16]], [rc[16:20], rc[20:24], rc[24:28], rc[28:32]]
     f_cmd = command_rec(A_inv, rc[32], u[:4])
-    tm = cp[7]
-    tau_joint = [scalar.clamp(t, -tm, tm) for t in u[4:]]
+    n = layout.n
+    tm = cp[6 + n:6 + 2 * n]
+    tau_joint = [scalar.clamp(t, -tm[i], tm[i]) for i, t in enumerate(u[4:])]
     lagged = c[ilag] > 0.5
     th0 = [scalar.select(lagged, f, fc) for f, fc in zip(thrust, f_cmd)]
     th_mid = [scalar.select(lagged, f, fc) for f, fc in zip(lag_rec(thrust, f_cmd, c[ihalf]), f_cmd)]
@@ -276,16 +304,19 @@ def plant_substep(accel, cp, rc, layout: StateLayout, s, c):
         return plant_derivative(accel, cp, layout, xs, w, tau_joint, wind, f_ext)
 
     xn = rk4_substep(deriv, x, wrench_rec(A, th0), wrench_rec(A, th_mid), wrench_rec(A, th_end), h)
-    v, w, p, dq = xn[layout.v], xn[layout.omega], xn[layout.p], xn[layout.dq]
-    jrate = 0.0
-    for d in dq:
-        jrate = scalar.fmax(jrate, scalar.fabs(d))
+    v, w, p, q, dq = xn[layout.v], xn[layout.omega], xn[layout.p], xn[layout.q], xn[layout.dq]
+    rate_max, lower, upper = cp[6 + 2 * n:6 + 3 * n], cp[6 + 3 * n:6 + 4 * n], cp[6 + 4 * n:6 + 5 * n]
+    jlimit = scalar.fabs(dq[0]) - rate_max[0]
+    for i in range(n):
+        if i:
+            jlimit = scalar.fmax(jlimit, scalar.fabs(dq[i]) - rate_max[i])
+        jlimit = scalar.fmax(jlimit, scalar.fmax(lower[i] - q[i], q[i] - upper[i]))
     sumsq = 0.0
     for e in xn:
         sumsq = sumsq + e * e
     return xn + th_end + [scalar.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]),
                           scalar.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]),
-                          scalar.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]), jrate, sumsq]
+                          scalar.sqrt(p[0] * p[0] + p[1] * p[1] + p[2] * p[2]), jlimit, sumsq]
 
 
 def plant_kernels(K: ChainConstants, g: float, cp, rc, fold: bool = True) -> list:
@@ -340,10 +371,10 @@ def plant_library(K: ChainConstants, g: float, cp, rc, backend: str | None = Non
         plant_kernels(K, g, cp, rc), tag=f"plant-n{K.n}", backend=want))
 
 
-def shipped_kernels() -> dict:
+def shipped_kernels(arm: Arm = PAPER_ARM) -> dict:
     """The kernel libraries a plant FMU ships (``uavarm.build``): ``{"plant": sources}`` for the
-    default parameters' chain structure."""
-    p = PlantParams()
+    chain structure of ``arm``'s default parameters."""
+    p = model_classes(arm).PlantParams()
     c = plant_constants(p)
     return {"plant": plant_kernels(ChainConstants(arm_chain(p)), p.g, c["plant"], c["rotor"])}
 
@@ -363,8 +394,8 @@ def initial_state_rec(value, n: int, total_mass) -> tuple[list, list]:
     """``(x, thrust)`` at the start of a run on scalars: ``value(name)`` gives the parameter of
     that dotted name (``init.*``, ``g``, ``rotor.f_max``), ``total_mass`` [kg] the chain's."""
     quat = _euler_quat(value("init.euler.phi"), value("init.euler.theta"), value("init.euler.psi"))
-    q0 = [value("init.q1"), value("init.q2")][:n] + [0.0] * max(0, n - 2)
-    dq0 = [value("init.dq1"), value("init.dq2")][:n] + [0.0] * max(0, n - 2)
+    q0 = [value(f"init.q{k}") for k in range(1, n + 1)]
+    dq0 = [value(f"init.dq{k}") for k in range(1, n + 1)]
     x = ([value("init.p.x"), value("init.p.y"), value("init.p.z")] + quat + q0
          + [value(f"init.{v}.{k}") for v in ("v", "omega") for k in ("x", "y", "z")] + dq0)
     # The motors start at the hover share of the total weight: every scenario starts in
@@ -376,7 +407,15 @@ def initial_state_rec(value, n: int, total_mass) -> tuple[list, list]:
 def initial_state(params: PlantParams, chain: Chain) -> tuple[list, list]:
     """``(x, thrust)`` at the start of a run: the state from ``params.init`` (layout of
     :class:`StateLayout`) and the rotor thrusts [N], the hover share of the total weight."""
-    return initial_state_rec(lambda k: float(get_param(params, k)), chain.n, float(chain.total_mass))
+    def value(name):
+        try:
+            return float(get_param(params, name))
+        except AttributeError:  # a chain given with more joints than the parameters have: at rest at 0
+            if name.startswith(("init.q", "init.dq")):
+                return 0.0
+            raise
+
+    return initial_state_rec(value, chain.n, float(chain.total_mass))
 
 
 def step_tail_rec(tau_m, h) -> list:
@@ -389,25 +428,30 @@ def step_tail_rec(tau_m, h) -> list:
 # Parameters -> kernel constants, on scalars (floats here, traced for the native FMU).
 # ---------------------------------------------------------------------------------------------
 
-# The plant FMU's parameters in value-reference order (fmi_support.plant_spec()): the input
-# vector ``p`` of the setup kernels. All are Reals.
-PLANT_PARAMS = tuple(i.name for i in iter_params(PlantParams()))
+def plant_params(arm: Arm = PAPER_ARM) -> tuple[str, ...]:
+    """The plant FMU's parameters for ``arm`` in value-reference order
+    (``fmi_support.plant_spec(arm)``): the input vector ``p`` of the setup kernels. All Reals."""
+    return tuple(i.name for i in iter_params(model_classes(arm).PlantParams()))
 
 
-def plant_constants_rec(value) -> dict:
+# The default arm's.
+PLANT_PARAMS = plant_params()
+
+
+def plant_constants_rec(value, arm: Arm = PAPER_ARM) -> dict:
     """The step kernels' constant vectors from the parameters, on scalars: ``{"chain":
-    ChainConstants.vector(g), "plant": cp, "rotor": rc}`` of the default arm, ``value(name)``
-    giving each parameter (a float, or a traced input)."""
+    ChainConstants.vector(g), "plant": cp, "rotor": rc}`` of ``arm``, ``value(name)`` giving
+    each parameter (a float, or a traced input)."""
     g = value("g")
-    return {"chain": chain_vector_of(chain_numbers_rec(arm_description(value)), g),
-            "plant": [value(k) for k in PLANT_CP],
+    return {"chain": chain_vector_of(chain_numbers_rec(arm_description(value, arm)), g),
+            "plant": [value(k) for k in plant_cp_names(arm)] + joint_limits(arm),
             "rotor": rotor_constants_rec(value("rotor.L"), value("rotor.kappa"), value("rotor.f_max"))}
 
 
 def plant_constants(params: PlantParams) -> dict:
     """:func:`plant_constants_rec` on the floats of ``params``: what the plant binds its step
     kernels to (bit for bit the native FMU's ``plant_setup``)."""
-    return plant_constants_rec(lambda k: float(get_param(params, k)))
+    return plant_constants_rec(lambda k: float(get_param(params, k)), arm_of(params))
 
 
 # Order of plant_setup's outputs.
@@ -447,36 +491,37 @@ class SetupSources:
     folded: tuple
 
 
-def _traced_params(tr):
-    p = tr.inputs("p", len(PLANT_PARAMS))
-    return p, dict(zip(PLANT_PARAMS, p)).__getitem__
+def _traced_params(tr, names):
+    p = tr.inputs("p", len(names))
+    return p, dict(zip(names, p)).__getitem__
 
 
-def setup_sources() -> SetupSources:
+def setup_sources(arm: Arm = PAPER_ARM) -> SetupSources:
     """Trace the plant's parameter -> constants kernels (:class:`SetupSources`) from the same
     scalar code the plant runs on floats (:func:`plant_constants`, :func:`initial_state_rec`,
     :func:`step_tail_rec`), with the table of the shipped kernels' folded slots."""
+    names = plant_params(arm)
     tr = codegen.Tracer()
-    p, value = _traced_params(tr)
-    vecs = plant_constants_rec(value)
+    p, value = _traced_params(tr, names)
+    vecs = plant_constants_rec(value, arm)
     out, layout = [], []
     for name in SETUP_VECTORS:
         layout.append((name, len(out), len(vecs[name])))
         out += vecs[name]
     setup = tr.kernel("plant_setup", [("p", p)], out)
-    folded = codegen.folded_table(tr, out, layout, shipped_kernels()["plant"], {"p": PLANT_PARAMS})
+    folded = codegen.folded_table(tr, out, layout, shipped_kernels(arm)["plant"], {"p": names})
 
     tr = codegen.Tracer()
-    p, value = _traced_params(tr)
-    total = chain_numbers_rec(arm_description(value))["total_mass"]
-    x, thrust = initial_state_rec(value, 2, total)
+    p, value = _traced_params(tr, names)
+    total = chain_numbers_rec(arm_description(value, arm))["total_mass"]
+    x, thrust = initial_state_rec(value, arm.n, total)
     initial = tr.kernel("plant_initial", [("p", p)], x + thrust)
 
     tr = codegen.Tracer()
-    p, value = _traced_params(tr)
+    p, value = _traced_params(tr, names)
     h = tr.inputs("h", 1)
     tail = tr.kernel("plant_tail", [("p", p), ("h", h)], step_tail_rec(value("rotor.tau_m"), h[0]))
-    return SetupSources((setup, initial, tail), PLANT_PARAMS, tuple(layout), folded)
+    return SetupSources((setup, initial, tail), names, tuple(layout), folded)
 
 
 def initial_outputs(params: PlantParams) -> dict[str, float]:
@@ -528,10 +573,11 @@ class PlantModel:
         g = float(params.g)
         r = params.rotor
         self.rotors = RotorSet(r.L, r.kappa, r.f_max, r.tau_m)
-        if chain is None:  # the default arm: the float run of the native FMU's plant_setup
+        self.arm = arm_of(params)
+        if chain is None:  # the arm's: the float run of the native FMU's plant_setup
             consts = plant_constants(params)
         else:
-            consts = {"chain": self.constants.vector(g), "plant": _plant_constants(params),
+            consts = {"chain": self.constants.vector(g), "plant": _plant_constants(params, self.chain.n),
                       "rotor": self.rotors.constants()}
         self.kernel_origin, self.kernel_note = "traced", ""
         lib = None
@@ -629,8 +675,8 @@ class PlantModel:
         s = self.x + self.thrust
         for k in range(nsub):
             r = run(s, c)
-            speed, rate, dist, jrate, sumsq = r[size + 4:]
-            if not (speed <= MAX_SPEED and rate <= MAX_BODY_RATE and jrate <= MAX_JOINT_RATE
+            speed, rate, dist, jlimit, sumsq = r[size + 4:]
+            if not (speed <= MAX_SPEED and rate <= MAX_BODY_RATE and jlimit <= 0.0
                     and dist <= MAX_DISTANCE and sumsq < math.inf):
                 self._check_state(r[:size], self.t + (k + 1) * rest[0])  # raises (or a false alarm)
             s = r[:size + 4]
@@ -655,18 +701,28 @@ class PlantModel:
         speed = math.sqrt(sum(v * v for v in x[L.v]))
         rate = math.sqrt(sum(v * v for v in x[L.omega]))
         dist = math.sqrt(sum(v * v for v in x[L.p]))
-        jrate = max((abs(v) for v in x[L.dq]), default=0.0)
-        for what, val, lim, unit in (
-            ("body speed", speed, MAX_SPEED, "m/s"),
-            ("body angular rate", rate, MAX_BODY_RATE, "rad/s"),
-            ("joint rate", jrate, MAX_JOINT_RATE, "rad/s"),
-            ("distance from the origin", dist, MAX_DISTANCE, "m"),
-        ):
+        n = L.n
+        limits = self._cp[6 + 2 * n:]
+        checks = [("body speed", speed, MAX_SPEED, "m/s"), ("body angular rate", rate, MAX_BODY_RATE, "rad/s")]
+        checks += [(f"joint rate of {self._joint(i)}", abs(x[L.dq][i]), limits[i], "rad/s") for i in range(n)]
+        checks.append(("distance from the origin", dist, MAX_DISTANCE, "m"))
+        for what, val, lim, unit in checks:
             if val > lim:
                 raise PlantError(
                     f"{what} {val:.4g} {unit} exceeds the model's validity limit {lim:g} {unit} "
                     f"at t = {t:.6g} s"
                 )
+        for i in range(n):
+            lo, hi, qi = limits[n + i], limits[2 * n + i], x[L.q][i]
+            if not lo <= qi <= hi:
+                raise PlantError(f"angle of {self._joint(i)} {qi:.6g} rad leaves its limits "
+                                 f"[{lo:g}, {hi:g}] rad at t = {t:.6g} s")
+
+    def _joint(self, i: int) -> str:
+        """``"joint 1 (roll)"``, or ``"joint 3"`` for a chain given without its arm."""
+        if self.arm.n == self.layout.n:
+            return joint_label(self.arm, i + 1)
+        return f"joint {i + 1}"
 
     # ------------------------------------------------------------------ outputs
     def output_vector(self) -> list[float]:

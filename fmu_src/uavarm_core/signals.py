@@ -12,51 +12,58 @@ def _xyz(prefix: str, unit: str, what: str, keys=("x", "y", "z")) -> list[tuple[
 
 EULER = ("phi", "theta", "psi")
 
-U_SIGNALS = [
-    ("u.f", "N", "commanded collective thrust along +z_B"),
-    ("u.tau_x", "N.m", "commanded body torque about x_B"),
-    ("u.tau_y", "N.m", "commanded body torque about y_B"),
-    ("u.tau_z", "N.m", "commanded body torque about z_B"),
-    ("u.tau_q1", "N.m", "commanded joint 1 (roll) torque"),
-    ("u.tau_q2", "N.m", "commanded joint 2 (tilt) torque"),
-]
+def joint_signals(joints: tuple[str, ...]) -> dict:
+    """The signal lists of the FMUs for an arm whose joints are named ``joints`` (URDF joint
+    names; the default arm's are ``roll`` and ``tilt``): ``q1..qn``, ``dq1..dqn`` and
+    ``u.tau_q1..u.tau_qn`` with the joint's name in their descriptions, everything else the
+    same for every arm. Keys: the module constants' names (``U_SIGNALS``, ``STATE_SIGNALS``,
+    ...)."""
+    out = {}
+    out["U_SIGNALS"] = [
+        ("u.f", "N", "commanded collective thrust along +z_B"),
+        ("u.tau_x", "N.m", "commanded body torque about x_B"),
+        ("u.tau_y", "N.m", "commanded body torque about y_B"),
+        ("u.tau_z", "N.m", "commanded body torque about z_B"),
+    ] + [(f"u.tau_q{k}", "N.m", f"commanded joint {k} ({j}) torque") for k, j in enumerate(joints, 1)]
+    out["PLANT_INPUT_SIGNALS"] = (
+        out["U_SIGNALS"]
+        + _xyz("wind", "m/s", "wind velocity in W")
+        + _xyz("F_ext", "N", "external force at the tool point, in W")
+    )
+    state = (
+        _xyz("p", "m", "body position in W")
+        + [
+            ("quat.w", "1", "body attitude quaternion R_WB, scalar part"),
+            ("quat.x", "1", "body attitude quaternion R_WB, x part"),
+            ("quat.y", "1", "body attitude quaternion R_WB, y part"),
+            ("quat.z", "1", "body attitude quaternion R_WB, z part"),
+        ]
+        + _xyz("v", "m/s", "body velocity in B")
+        + _xyz("omega", "rad/s", "body angular velocity in B")
+        + [(f"q{k}", "rad", f"joint {k} ({j}) angle") for k, j in enumerate(joints, 1)]
+        + [(f"dq{k}", "rad/s", f"joint {k} ({j}) rate") for k, j in enumerate(joints, 1)]
+    )
+    out["STATE_SIGNALS"] = state
+    out["PLANT_OUTPUT_SIGNALS"] = (
+        _xyz("p", "m", "body position in W")
+        + state[3:7]
+        + _xyz("euler", "rad", "body ZYX Euler angle", EULER)
+        + state[7:]
+        + _xyz("ee.p", "m", "end-effector (tool point) position in W")
+        + _xyz("ee.euler", "rad", "end-effector ZYX Euler angle", EULER)
+        + _xyz("ee.v", "m/s", "end-effector velocity in W")
+        + _xyz("ee.euler_rate", "rad/s", "end-effector ZYX Euler angle rate", EULER)
+        + [(f"rotor.f{i}", "N", f"thrust applied by rotor {i}") for i in range(1, 5)]
+        + [("energy", "J", "kinetic plus potential energy (potential zero at z = 0)")]
+    )
+    out["CONTROLLER_INPUT_SIGNALS"] = state + REF_SIGNALS
+    out["CONTROLLER_OUTPUT_SIGNALS"] = out["U_SIGNALS"] + DIAGNOSTIC_SIGNALS
+    for key, names_key in (("PLANT_INPUT_SIGNALS", "PLANT_INPUTS"), ("PLANT_OUTPUT_SIGNALS", "PLANT_OUTPUTS"),
+                           ("STATE_SIGNALS", "STATE_NAMES"), ("CONTROLLER_INPUT_SIGNALS", "CONTROLLER_INPUTS"),
+                           ("CONTROLLER_OUTPUT_SIGNALS", "CONTROLLER_OUTPUTS"), ("U_SIGNALS", "U_NAMES")):
+        out[names_key] = names(out[key])
+    return out
 
-PLANT_INPUT_SIGNALS = (
-    U_SIGNALS
-    + _xyz("wind", "m/s", "wind velocity in W")
-    + _xyz("F_ext", "N", "external force at the tool point, in W")
-)
-
-STATE_SIGNALS = (
-    _xyz("p", "m", "body position in W")
-    + [
-        ("quat.w", "1", "body attitude quaternion R_WB, scalar part"),
-        ("quat.x", "1", "body attitude quaternion R_WB, x part"),
-        ("quat.y", "1", "body attitude quaternion R_WB, y part"),
-        ("quat.z", "1", "body attitude quaternion R_WB, z part"),
-    ]
-    + _xyz("v", "m/s", "body velocity in B")
-    + _xyz("omega", "rad/s", "body angular velocity in B")
-    + [
-        ("q1", "rad", "joint 1 (roll) angle"),
-        ("q2", "rad", "joint 2 (tilt) angle"),
-        ("dq1", "rad/s", "joint 1 (roll) rate"),
-        ("dq2", "rad/s", "joint 2 (tilt) rate"),
-    ]
-)
-
-PLANT_OUTPUT_SIGNALS = (
-    _xyz("p", "m", "body position in W")
-    + STATE_SIGNALS[3:7]
-    + _xyz("euler", "rad", "body ZYX Euler angle", EULER)
-    + STATE_SIGNALS[7:]
-    + _xyz("ee.p", "m", "end-effector (tool point) position in W")
-    + _xyz("ee.euler", "rad", "end-effector ZYX Euler angle", EULER)
-    + _xyz("ee.v", "m/s", "end-effector velocity in W")
-    + _xyz("ee.euler_rate", "rad/s", "end-effector ZYX Euler angle rate", EULER)
-    + [(f"rotor.f{i}", "N", f"thrust applied by rotor {i}") for i in range(1, 5)]
-    + [("energy", "J", "kinetic plus potential energy (potential zero at z = 0)")]
-)
 
 REF_SIGNALS = (
     _xyz("ref.p", "m", "reference EE position in W")
@@ -67,9 +74,7 @@ REF_SIGNALS = (
     + _xyz("ref.euler_acc", "rad/s2", "reference EE Euler angle acceleration", EULER)
 )
 
-CONTROLLER_INPUT_SIGNALS = STATE_SIGNALS + REF_SIGNALS
-
-CONTROLLER_OUTPUT_SIGNALS = U_SIGNALS + [
+DIAGNOSTIC_SIGNALS = [
     ("lyapunov.V", "1", "the paper's Lyapunov function V = V1 + V2 + V3 (eq. 43); adds m2, rad2 and m2/s2 as the paper does"),
     ("lyapunov.V1", "1", "the paper's V1 = 1/2 |e_p|^2 (eq. 30), EE pose error: m2 (position, EE axes) plus rad2 (Euler angles)"),
     ("lyapunov.V2", "rad2", "the paper's V2 = 1/2 |Theta - Theta_r|^2 (eq. 37), with the mode's own UAV attitude reference Theta_r"),
@@ -83,6 +88,24 @@ def names(signals) -> tuple[str, ...]:
     return tuple(s[0] for s in signals)
 
 
+def u_names(n: int) -> tuple[str, ...]:
+    """The command names for ``n`` joints: ``u.f, u.tau_x, u.tau_y, u.tau_z, u.tau_q1..``."""
+    return ("u.f", "u.tau_x", "u.tau_y", "u.tau_z") + tuple(f"u.tau_q{k}" for k in range(1, n + 1))
+
+
+def arm_signals(arm) -> dict:
+    """:func:`joint_signals` of an :class:`uavarm_core.arm.Arm`."""
+    return joint_signals(arm.joint_names())
+
+
+# The default arm's (the roll-tilt wrist): what every FMU of a default build has.
+_DEFAULT = joint_signals(("roll", "tilt"))
+U_SIGNALS = _DEFAULT["U_SIGNALS"]
+PLANT_INPUT_SIGNALS = _DEFAULT["PLANT_INPUT_SIGNALS"]
+STATE_SIGNALS = _DEFAULT["STATE_SIGNALS"]
+PLANT_OUTPUT_SIGNALS = _DEFAULT["PLANT_OUTPUT_SIGNALS"]
+CONTROLLER_INPUT_SIGNALS = _DEFAULT["CONTROLLER_INPUT_SIGNALS"]
+CONTROLLER_OUTPUT_SIGNALS = _DEFAULT["CONTROLLER_OUTPUT_SIGNALS"]
 PLANT_INPUTS = names(PLANT_INPUT_SIGNALS)
 PLANT_OUTPUTS = names(PLANT_OUTPUT_SIGNALS)
 STATE_NAMES = names(STATE_SIGNALS)

@@ -67,9 +67,9 @@ MAX_ACCEL = 1.0e3
 MAX_ANGULAR_ACCEL = 1.0e5
 
 
-def input_envelope():
-    """``{input name: (bound, unit, what)}`` of the controller's inputs (quat.* is checked by
-    the law itself: it must be a unit quaternion, or all zero)."""
+def input_envelope(n: int = 2):
+    """``{input name: (bound, unit, what)}`` of the controller's inputs for ``n`` joints (quat.*
+    is checked by the law itself: it must be a unit quaternion, or all zero)."""
     plant = core.plant
     env = {}
     for k in "xyz":
@@ -83,17 +83,19 @@ def input_envelope():
         env[f"ref.euler.{k}"] = (MAX_ANGLE, "rad", "uavarm_controller_slave.MAX_ANGLE")
         env[f"ref.euler_rate.{k}"] = (plant.MAX_BODY_RATE, "rad/s", "plant.MAX_BODY_RATE")
         env[f"ref.euler_acc.{k}"] = (MAX_ANGULAR_ACCEL, "rad/s2", "uavarm_controller_slave.MAX_ANGULAR_ACCEL")
-    for j in ("1", "2"):
+    for j in range(1, n + 1):
         env[f"q{j}"] = (MAX_ANGLE, "rad", "uavarm_controller_slave.MAX_ANGLE")
         env[f"dq{j}"] = (plant.MAX_JOINT_RATE, "rad/s", "plant.MAX_JOINT_RATE")
     return env
 
 
 class UAVARMController(boot.CoreSlave):
-    """The controller FMU; variables from ``fmi_support.controller_spec()``."""
+    """The controller FMU; variables from ``fmi_support.controller_spec(arm)``, for the arm of
+    its ``resources/arm.json`` (the default arm without one)."""
 
     def __init__(self, **kwargs):
-        super().__init__(spec=fmi.controller_spec(), params_factory=core.controller.ControllerParams,
+        self._arm = arm = fmi.arm_from_resources(kwargs.get("resources") or Path(__file__).resolve().parent)
+        super().__init__(spec=fmi.controller_spec(arm), params_factory=core.controller.controller_params_class(arm),
                          core=core, **kwargs)
         self._ctrl = None          # Controller once initialized
         self._ctrl_params = None   # the parameter values it was built with
@@ -103,12 +105,12 @@ class UAVARMController(boot.CoreSlave):
         self._t = 0.0              # current communication point
         self._x = None             # the law's flat inputs: the input variables in spec order
         out_names = self._spec.names("output")
-        law_names = tuple(fmi.U_NAMES) + tuple(_DIAGNOSTIC_NAMES[k] for k in core.control_law.DIAGNOSTICS)
+        law_names = tuple(core.signals.u_names(arm.n)) + tuple(_DIAGNOSTIC_NAMES[k] for k in core.control_law.DIAGNOSTICS)
         self._out_at = {name: k for k, name in enumerate(out_names)}
         self._from_law = tuple(law_names.index(name) for name in out_names)  # spec order <- law order
         # When the spec lists the law's outputs in the law's order, a slice does the reordering.
         self._law_prefix = len(out_names) if self._from_law == tuple(range(len(out_names))) else None
-        self._envelope = {n: b for n, b in input_envelope().items() if n in self._inputs}
+        self._envelope = {n: b for n, b in input_envelope(arm.n).items() if n in self._inputs}
 
     def _build_controller(self, report=False):
         values = self.param_values()
@@ -171,7 +173,7 @@ class UAVARMController(boot.CoreSlave):
     def _held(self, ctrl):
         if self._last_valid is not None:
             return self._last_valid
-        fallback = fmi.controller_fallback_outputs(ctrl)
+        fallback = fmi.controller_fallback_outputs(ctrl, self._arm)
         return [fallback[name] for name in self._out_at]
 
     def _compute_outputs(self):

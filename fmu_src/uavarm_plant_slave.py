@@ -63,22 +63,30 @@ def shipped_kernels(resources):
         return None, f"the shipped plant kernels cannot be used ({exc}); traced again"
 
 
+def input_envelope(n: int = 2) -> dict:
+    """``{input name: (bound, unit, what)}`` of the plant's inputs for ``n`` joints."""
+    plant = core.plant
+    return {
+        **{name: (MAX_COMMAND, "N" if name == "u.f" else "N.m", "commands beyond it saturate anyway")
+           for name in core.signals.u_names(n)},
+        **{f"wind.{k}": (plant.MAX_SPEED, "m/s", "the body speed envelope, plant.MAX_SPEED") for k in "xyz"},
+        **{f"F_ext.{k}": (MAX_FORCE, "N", "uavarm_plant_slave.MAX_FORCE") for k in "xyz"},
+    }
+
+
 class UAVARMPlant(boot.CoreSlave):
-    """The plant FMU; variables from ``fmi_support.plant_spec()``."""
+    """The plant FMU; variables from ``fmi_support.plant_spec(arm)``, for the arm of its
+    ``resources/arm.json`` (the default arm without one)."""
 
     def __init__(self, **kwargs):
-        super().__init__(spec=fmi.plant_spec(), params_factory=core.params.PlantParams, core=core, **kwargs)
+        self._arm = arm = fmi.arm_from_resources(kwargs.get("resources") or Path(__file__).resolve().parent)
+        super().__init__(spec=fmi.plant_spec(arm), params_factory=core.params.model_classes(arm).PlantParams,
+                         core=core, **kwargs)
         self._model = None         # PlantModel once initialized
         self._model_params = None  # the parameter values it was built with
         self._y = None             # output values (spec order) at the current communication point
         self._provisional = None   # (model, parameter values) built for initialization-mode outputs
-        plant = core.plant
-        self._envelope = {
-            **{n: (MAX_COMMAND, "N" if n == "u.f" else "N.m", "commands beyond it saturate anyway")
-               for n in fmi.U_NAMES},
-            **{f"wind.{k}": (plant.MAX_SPEED, "m/s", "the body speed envelope, plant.MAX_SPEED") for k in "xyz"},
-            **{f"F_ext.{k}": (MAX_FORCE, "N", "uavarm_plant_slave.MAX_FORCE") for k in "xyz"},
-        }
+        self._envelope = input_envelope(arm.n)
 
     def _build_model(self, report=False):
         values = self.param_values()
@@ -145,7 +153,7 @@ class UAVARMPlant(boot.CoreSlave):
                         f"sub-steps of solver.h_max = {self._model.params.solver.h_max!r} s, more than "
                         f"{MAX_SUBSTEPS}; step in shorter pieces; state unchanged")
             return False
-        u, wind, f_ext = fmi.plant_step_inputs(self._inputs)
+        u, wind, f_ext = fmi.plant_step_inputs(self._inputs, self._arm.n)
         try:
             self._model.step(h, u, wind, f_ext)
         except core.plant.PlantError as exc:

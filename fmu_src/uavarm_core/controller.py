@@ -26,8 +26,9 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
-from functools import cached_property
+from dataclasses import dataclass, make_dataclass
+from dataclasses import fields as _fields_of
+from functools import cached_property, lru_cache
 
 import numpy as np
 
@@ -36,8 +37,9 @@ from . import control_law as law
 from .chain import arm_chain, arm_description
 from .fastdyn import FastDynamics, chain_numbers_rec, chain_vector_of
 from .filters import command_filter_transition_rec, low_pass_factor_rec
+from .arm import PAPER_ARM, Arm
 from .paper_law import PAPER_RULES, PaperGains
-from .params import MODEL_RULES, ModelParams
+from .params import MODEL_RULES, ModelParams, arm_of, joint_label, model_classes
 from .paramtools import (ParameterError, Rule, check_rules, finite_rules, get_param, group, integral,
                          iter_params, param)
 from .paramtools import rules_source as _rules_source
@@ -110,13 +112,57 @@ class ControllerParams(ModelParams):
     limits: ControllerLimits = group(ControllerLimits)
 
 
-def _controller_rules() -> list:
+@dataclass
+class PostureGains:
+    """The posture task of an arm other than the roll-tilt wrist (docs/controller.md, "Arms other
+    than the roll-tilt wrist"): the joints' motion that the EE task leaves free."""
+
+    kp: float = param(25.0, "1/s2", "posture stiffness towards the neutral posture")
+    kd: float = param(10.0, "1/s", "posture damping")
+    limit_margin: float = param(0.2, "rad", "distance from a joint limit where the posture task starts pushing away")
+
+
+@lru_cache(maxsize=None)
+def controller_params_class(arm: Arm = PAPER_ARM) -> type:
+    """The controller's parameter class for ``arm``: :class:`ControllerParams` for the default
+    arm; for a URDF arm the same groups on its :class:`~.params.ModelParams`
+    (``params.model_classes(arm)``), plus ``posture.*`` and the neutral posture
+    ``posture.q1..qn`` [rad] (default ``arm.neutral()``)."""
+    if arm.is_paper:
+        return ControllerParams
+    from .params import _register
+
+    keys = [f"q{k}" for k in range(1, arm.n + 1)]
+    fields = [(f.name, f.type, param(f.default, f.metadata["unit"], f.metadata["description"]))
+              for f in _fields_of(PostureGains)]
+    fields += [(k, float, param(float(q0), "rad", f"neutral posture of {joint_label(arm, i)}"))
+               for i, (k, q0) in enumerate(zip(keys, arm.neutral()), 1)]
+    posture = _register(make_dataclass(f"PostureGains_{abs(hash(arm)):x}", fields,
+                                       namespace={"__doc__": PostureGains.__doc__}))
+    own = [("mode", int, param(0, "1", "control law: 0 = coordinated, 1 = paper, 2 = decoupled "
+                                       "(1 and 2: the roll-tilt wrist only)")),
+           ("coord", CoordinatedGains, group(CoordinatedGains)),
+           ("posture", posture, group(posture)),
+           ("paper", PaperGains, group(PaperGains)),
+           ("decoupled", DecoupledGains, group(DecoupledGains)),
+           ("limits", ControllerLimits, group(ControllerLimits))]
+    cls = make_dataclass(f"ControllerParams_{abs(hash(arm)):x}", own, bases=(model_classes(arm).ModelParams,),
+                         namespace={"__doc__": ControllerParams.__doc__})
+    return _register(cls)
+
+
+def _controller_rules(arm: Arm = PAPER_ARM) -> list:
     """The controller's rules after its model's (:func:`validate_controller_params`)."""
     modes = f"{sorted(MODES)} ({', '.join(MODES.values())})"
     rules = [Rule(("mode",), lambda m: (m >= min(MODES), m <= max(MODES)) + integral(m),
                   f"mode = {{0}}: must be one of {modes}")]
-    for info in iter_params(ControllerParams()):
-        if info.name.startswith(("coord.", "decoupled.")):
+    if not arm.is_roll_tilt:
+        rules.append(Rule(("mode",), lambda m: (m >= 0.0, m <= 0.0),
+                          f"mode = {{0}}: the paper (1) and decoupled (2) laws are for the roll-tilt "
+                          f"wrist; the arm {arm.name} ({', '.join(arm.joint_names())}) runs the "
+                          f"coordinated law (0)"))
+    for info in iter_params(controller_params_class(arm)()):
+        if info.name.startswith(("coord.", "decoupled.", "posture.kp", "posture.kd", "posture.limit_margin")):
             rules.append(Rule((info.name,), lambda v: v > 0.0, f"{info.name} = {{0}}: gains must be positive"))
     rules += PAPER_RULES
     rules.append(Rule(("limits.euler_margin",), lambda m: (m > 0.0, m < math.pi / 2),
@@ -124,21 +170,37 @@ def _controller_rules() -> list:
     return rules
 
 
-# The declarative rules of the controller's parameters (paramtools.Rule), in the order they
-# are checked: every Real finite, the model's rules, then the mode and the gains.
+@lru_cache(maxsize=None)
+def controller_rules(arm: Arm = PAPER_ARM) -> tuple:
+    """The declarative rules of the controller's parameters for ``arm`` (paramtools.Rule), in the
+    order they are checked: every Real finite, the model's rules, then the mode and the gains."""
+    if arm.is_paper:
+        return CONTROLLER_RULES
+    return tuple(finite_rules(controller_params_class(arm)()) + list(model_classes(arm).model_rules)
+                 + _controller_rules(arm))
+
+
+# The default arm's.
 CONTROLLER_RULES = tuple(finite_rules(ControllerParams()) + list(MODEL_RULES) + _controller_rules())
 
 
-def rules_source():
-    """:data:`CONTROLLER_RULES` as the kernel ``controller_rules(p) -> [1.0 if rule k holds
-    else 0.0]`` over the controller FMU's parameters in value-reference order, Integers as
-    doubles (:func:`uavarm_core.paramtools.rules_source`)."""
-    return _rules_source("controller_rules", CONTROLLER_RULES, CONTROLLER_PARAMS)
+def controller_params(arm: Arm = PAPER_ARM) -> tuple:
+    """The controller FMU's parameters for ``arm`` in value-reference order: the input vector
+    ``p`` of the setup kernels, Integers (mode, paper.kinematics) as doubles."""
+    return tuple(i.name for i in iter_params(controller_params_class(arm)()))
+
+
+def rules_source(arm: Arm = PAPER_ARM):
+    """The controller's rules (:func:`controller_rules`) as the kernel ``controller_rules(p) ->
+    [1.0 if rule k holds else 0.0]`` over the controller FMU's parameters in value-reference
+    order, Integers as doubles (:func:`uavarm_core.paramtools.rules_source`)."""
+    return _rules_source("controller_rules", controller_rules(arm), controller_params(arm))
 
 
 def validate_controller_params(p: ControllerParams) -> None:
-    """:data:`CONTROLLER_RULES`; raises ``ParameterError`` naming the first offending parameter."""
-    check_rules(CONTROLLER_RULES, p)
+    """:func:`controller_rules` of the parameters' arm; raises ``ParameterError`` naming the
+    first offending parameter."""
+    check_rules(controller_rules(arm_of(p)), p)
 
 
 @dataclass
@@ -198,12 +260,16 @@ _MODE_GAINS = {"coordinated": ("coord", law.COORD_GAINS), "paper": ("paper", law
                "decoupled": ("decoupled", law.DECOUPLED_GAINS)}
 
 
-def gain_vector_rec(value, mode: str, dt) -> list:
+def gain_vector_rec(value, mode: str, dt, arm: Arm = PAPER_ARM) -> list:
     """:func:`gain_vector` on scalars: ``value(name)`` gives the parameter of that dotted name
     (a float, or a traced input of the native FMU's setup kernel), ``dt`` the step [s]."""
     group, names = _MODE_GAINS[mode]
     gains = [value(f"{group}.{k}") for k in names]
-    shared = [dt if k == "dt" else value(k) for k in law.SHARED_PARAMS]
+    urdf = not arm.is_paper
+    keys = [f"q{k}" for k in range(1, arm.n + 1)]
+    friction = [value(f"arm.friction.{k}") for k in keys] if urdf else []
+    shared = [dt if k == "dt" else (friction[0] if urdf and k == "arm.friction" else value(k))
+              for k in law.SHARED_PARAMS]
     if mode == "coordinated":
         coeffs = (command_filter_transition_rec(value("coord.offset_filter"), dt)
                   + command_filter_transition_rec(value("coord.offset_filter1"), dt)
@@ -213,26 +279,34 @@ def gain_vector_rec(value, mode: str, dt) -> list:
         coeffs = []  # Theta_r's decay over dt is computed in the step from gamma and dt
     else:
         coeffs = command_filter_transition_rec(value("decoupled.ref_filter"), dt)
-    return gains + shared + coeffs
+    tail = []
+    if urdf and mode == "coordinated":  # the arm tail (control_law.coord_arm_gains)
+        limit = lambda x: math.copysign(law.LIMIT_INF, x) if math.isinf(x) else float(x)
+        tail = ([value("posture.kp"), value("posture.kd"), value("posture.limit_margin")]
+                + [value(f"posture.{k}") for k in keys] + [limit(j.lower) for j in arm.joints]
+                + [limit(j.upper) for j in arm.joints] + friction)
+    elif urdf:  # control_law.arm_friction_gains
+        tail = friction
+    return gains + shared + coeffs + tail
 
 
 def gain_vector(p: ControllerParams, mode: str, dt: float) -> list:
     """The control step's constant vector ``gains`` (:mod:`.control_law` layout): the mode's
     gains, the shared model scalars, the step ``dt`` [s] and the filters' coefficients for it
     (:func:`gain_vector_rec` on floats: bit for bit the native FMU's setup kernel)."""
-    return gain_vector_rec(lambda k: float(get_param(p, k)), mode, float(dt))
+    return gain_vector_rec(lambda k: float(get_param(p, k)), mode, float(dt), arm_of(p))
 
 
 # The controller FMU's parameters in value-reference order (fmi_support.controller_spec()):
 # the input vector ``p`` of the setup kernels, Integers (mode, paper.kinematics) as doubles.
-CONTROLLER_PARAMS = tuple(i.name for i in iter_params(ControllerParams()))
+CONTROLLER_PARAMS = controller_params()
 
 
-def controller_constants_rec(value, mode: str, dt) -> dict:
+def controller_constants_rec(value, mode: str, dt, arm: Arm = PAPER_ARM) -> dict:
     """The control step's constant vectors from the parameters, on scalars: ``{"chain":
     ChainConstants.vector(g) of the controller's model, "gains": gain_vector}``."""
-    chain = chain_vector_of(chain_numbers_rec(arm_description(value)), value("g"))
-    return {"chain": chain, "gains": gain_vector_rec(value, mode, dt)}
+    chain = chain_vector_of(chain_numbers_rec(arm_description(value, arm)), value("g"))
+    return {"chain": chain, "gains": gain_vector_rec(value, mode, dt, arm)}
 
 
 @dataclass(frozen=True)
@@ -264,33 +338,40 @@ class ControllerSetupSources:
     folded: dict
 
 
-def setup_sources() -> ControllerSetupSources:
+def setup_sources(arm: Arm = PAPER_ARM) -> ControllerSetupSources:
     """Trace the controller's parameter -> constants kernels (:class:`ControllerSetupSources`)
     from the scalar code the controller runs on floats (:func:`gain_vector_rec`, the chain's
     :func:`~uavarm_core.fastdyn.chain_numbers_rec`)."""
-    shipped = {src.name: src for src in shipped_kernels()["controller"]}
+    names = controller_params(arm)
+    shipped = {src.name: src for src in shipped_kernels(arm)["controller"]}
     kernels, layouts, folded = {}, {}, {}
-    for mode in law.STEPS:
+    for mode in arm_modes(arm):
         tr = codegen.Tracer()
-        p = tr.inputs("p", len(CONTROLLER_PARAMS))
+        p = tr.inputs("p", len(names))
         dt = tr.inputs("dt", 1)
-        c = controller_constants_rec(dict(zip(CONTROLLER_PARAMS, p)).__getitem__, mode, dt[0])
+        c = controller_constants_rec(dict(zip(names, p)).__getitem__, mode, dt[0], arm)
         layout = (("chain", 0, len(c["chain"])), ("gains", len(c["chain"]), len(c["gains"])))
         out = c["chain"] + c["gains"]
         kernels[mode] = tr.kernel(f"controller_setup_{mode}", [("p", p), ("dt", dt)], out)
         layouts[mode] = layout
         folded[mode] = codegen.folded_table(tr, out, layout, [shipped[law.kernel_name(mode)]],
-                                            {"p": CONTROLLER_PARAMS, "dt": ("dt",)})
-    return ControllerSetupSources(kernels, CONTROLLER_PARAMS, layouts, folded)
+                                            {"p": names, "dt": ("dt",)})
+    return ControllerSetupSources(kernels, names, layouts, folded)
 
 
-def shipped_kernels() -> dict:
+def arm_modes(arm: Arm = PAPER_ARM) -> tuple:
+    """The laws the controller of ``arm`` runs: every one on the roll-tilt wrist, the
+    coordinated law on any other arm (docs/controller.md)."""
+    return tuple(law.STEPS) if arm.is_roll_tilt else ("coordinated",)
+
+
+def shipped_kernels(arm: Arm = PAPER_ARM) -> dict:
     """The kernel libraries a controller FMU ships (``uavarm.build``): ``{"controller": sources}``,
-    the control step of every law traced for the default parameters' structure."""
-    p = ControllerParams()
+    the control step of every law of ``arm`` traced for its default parameters' structure."""
+    p = controller_params_class(arm)()
     K = law.ChainConstants(arm_chain(p))
     return {"controller": [law.law_source(K, p.g, mode, gain_vector(p, mode, DEFAULT_STEP))
-                           for mode in law.STEPS]}
+                           for mode in arm_modes(arm)]}
 
 
 class Controller:

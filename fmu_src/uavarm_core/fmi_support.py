@@ -15,16 +15,9 @@ from typing import TYPE_CHECKING, Any, Callable, Mapping, Optional, Sequence
 
 import numpy as np
 
+from .arm import PAPER_ARM, Arm
 from .paramtools import ParamInfo, iter_params, set_param
-from .signals import (
-    CONTROLLER_INPUT_SIGNALS,
-    CONTROLLER_OUTPUT_SIGNALS,
-    PLANT_INPUT_SIGNALS,
-    PLANT_OUTPUT_SIGNALS,
-    REF_NAMES,
-    STATE_NAMES,
-    U_NAMES,
-)
+from .signals import REF_NAMES, U_NAMES, arm_signals, u_names
 
 # The plant's, the controller's and the reference's modules are imported by the functions that
 # need them: each FMU loads its own copy of the core at instantiation, and the plant FMU, say,
@@ -152,38 +145,47 @@ def params_from_values(factory: Callable[[], Any], values: Mapping[str, Any]):
 # The three FMUs
 # ---------------------------------------------------------------------------------------------
 
+def _arm_description(arm: Arm) -> str:
+    if arm.is_paper:
+        return "a 2-link roll-tilt arm, one 8-DOF rigid multibody system"
+    return (f"the {arm.n}-joint arm {arm.name} (URDF: {', '.join(arm.joint_names())}), one "
+            f"{6 + arm.n}-DOF rigid multibody system")
+
+
 @lru_cache(maxsize=None)  # pure; the tables are immutable
-def plant_spec() -> FmuSpec:
-    """UAVARMPlant: inputs ``u.*, wind.*, F_ext.*``, state and EE outputs, PlantParams.
+def plant_spec(arm: Arm = PAPER_ARM) -> FmuSpec:
+    """UAVARMPlant for ``arm``: inputs ``u.*, wind.*, F_ext.*``, state and EE outputs, the arm's
+    PlantParams (``params.model_classes(arm)``).
 
     Inputs start at 0.0, ``u.f`` included: the motors start at the hover share of the weight
     (the plant's own initial state) whatever the input, but a host that never sets ``u.f``
     lets the UAV fall. Outputs depend on the state only (no direct feedthrough); their initial
     values on the parameters only.
     """
-    from .params import PlantParams
+    from .params import model_classes
 
-    params = _param_specs(PlantParams())
+    sig = arm_signals(arm)
+    params = _param_specs(model_classes(arm).PlantParams())
     param_names = tuple(p.name for p in params)
-    inputs = [VarSpec(n, "input", "Real", u, d, start=0.0) for n, u, d in PLANT_INPUT_SIGNALS]
+    inputs = [VarSpec(n, "input", "Real", u, d, start=0.0) for n, u, d in sig["PLANT_INPUT_SIGNALS"]]
     outputs = [VarSpec(n, "output", "Real", u, d, depends_on=(), initial_depends_on=param_names)
-               for n, u, d in PLANT_OUTPUT_SIGNALS]
+               for n, u, d in sig["PLANT_OUTPUT_SIGNALS"]]
     return FmuSpec(
         model_name="UAVARMPlant",
-        description="Quadrotor carrying a 2-link roll-tilt arm, one 8-DOF rigid multibody system "
+        description=f"Quadrotor carrying {_arm_description(arm)} "
                     "(Lee, Nataraj, Burg: Coordinated Control of Flying Robotic Arm)",
         default_experiment={"start_time": 0.0, "stop_time": 10.0, "step_size": 1e-3},
         variables=tuple(inputs + outputs + params),
     )
 
 
-def _controller_input_starts() -> dict[str, float]:
-    """Start values: the default plant at its initial pose, the EE reference on its EE."""
-    from .params import PlantParams
+def _controller_input_starts(arm: Arm) -> dict[str, float]:
+    """Start values: the arm's default plant at its initial pose, the EE reference on its EE."""
+    from .params import model_classes
     from .plant import initial_outputs
 
-    y = initial_outputs(PlantParams())  # on floats: building a PlantModel would trace its kernels
-    starts = {name: float(y[name]) for name in STATE_NAMES}
+    y = initial_outputs(model_classes(arm).PlantParams())  # on floats: a PlantModel would trace its kernels
+    starts = {name: float(y[name]) for name in arm_signals(arm)["STATE_NAMES"]}
     for name in REF_NAMES:
         starts[name] = 0.0
     for k in ("x", "y", "z"):
@@ -194,21 +196,22 @@ def _controller_input_starts() -> dict[str, float]:
 
 
 @lru_cache(maxsize=None)  # pure; the tables are immutable
-def controller_spec() -> FmuSpec:
+def controller_spec(arm: Arm = PAPER_ARM) -> FmuSpec:
     """UAVARMController: plant state and EE reference in, ``u.*`` and diagnostics out.
 
     Every output depends on every input (direct feedthrough). Input start values describe
     the default plant hovering at its initial pose with the reference on the EE, so the
     outputs before any input is set are the hover command.
     """
-    from .controller import ControllerParams
+    from .controller import controller_params_class
 
-    params = _param_specs(ControllerParams())
-    starts = _controller_input_starts()
-    inputs = [VarSpec(n, "input", "Real", u, d, start=starts[n]) for n, u, d in CONTROLLER_INPUT_SIGNALS]
+    sig = arm_signals(arm)
+    params = _param_specs(controller_params_class(arm)())
+    starts = _controller_input_starts(arm)
+    inputs = [VarSpec(n, "input", "Real", u, d, start=starts[n]) for n, u, d in sig["CONTROLLER_INPUT_SIGNALS"]]
     input_names = tuple(v.name for v in inputs)
     outputs = [VarSpec(n, "output", "Real", u, d, depends_on=input_names, initial_depends_on=None)
-               for n, u, d in CONTROLLER_OUTPUT_SIGNALS]
+               for n, u, d in sig["CONTROLLER_OUTPUT_SIGNALS"]]
     return FmuSpec(
         model_name="UAVARMController",
         description="End-effector pose controller of the flying arm (0 coordinated, 1 paper, "
@@ -242,6 +245,22 @@ def reference_spec() -> FmuSpec:
 # Adapter helpers
 # ---------------------------------------------------------------------------------------------
 
+ARM_RESOURCE = "arm.json"
+
+
+def arm_from_resources(resources) -> Arm:
+    """The arm an FMU was built for: its ``resources/arm.json`` (``uavarm build --arm``), or the
+    default arm when there is none."""
+    from pathlib import Path
+
+    if resources is None:
+        return PAPER_ARM
+    path = Path(resources) / ARM_RESOURCE
+    if not path.is_file():
+        return PAPER_ARM
+    return Arm.from_json(path.read_text(encoding="utf-8"))
+
+
 def first_non_finite(names: Sequence[str], values: Mapping[str, float]) -> Optional[str]:
     """The first of ``names`` whose value is NaN or infinite, or None."""
     # Asked at every step: one sum in C settles the common case (a sum of finite values is
@@ -264,10 +283,10 @@ def reference_from_inputs(values: Mapping[str, float]) -> Reference:
     return Reference(**{k: np.array(v) for k, v in groups.items()})
 
 
-def controller_fallback_outputs(ctrl: Optional[Controller]) -> dict[str, float]:
+def controller_fallback_outputs(ctrl: Optional[Controller], arm: Arm = PAPER_ARM) -> dict[str, float]:
     """What the controller reports before it has produced any valid output: hover thrust of
     its model copy (0 if it has none), zero torques and diagnostics."""
-    out = {name: 0.0 for name, _, _ in CONTROLLER_OUTPUT_SIGNALS}
+    out = {name: 0.0 for name, _, _ in arm_signals(arm)["CONTROLLER_OUTPUT_SIGNALS"]}
     if ctrl is not None:
         out[U_NAMES[0]] = float(ctrl.m_tot * ctrl.params.g)
     return out
@@ -275,7 +294,7 @@ def controller_fallback_outputs(ctrl: Optional[Controller]) -> dict[str, float]:
 
 def controller_outputs(out: ControlOutput) -> dict[str, float]:
     """The controller's output variables from a :class:`ControlOutput`."""
-    values = {name: float(u) for name, u in zip(U_NAMES, out.u)}
+    values = {name: float(u) for name, u in zip(u_names(len(out.u) - 4), out.u)}
     values["lyapunov.V"] = float(out.V)
     values["lyapunov.V1"] = float(out.V1)
     values["lyapunov.V2"] = float(out.V2)
@@ -285,8 +304,9 @@ def controller_outputs(out: ControlOutput) -> dict[str, float]:
     return values
 
 
-def plant_step_inputs(values: Mapping[str, float]) -> tuple[list[float], list[float], list[float]]:
-    """``(u, wind, f_ext)`` for :meth:`PlantModel.step` from the plant's input variables."""
-    return ([values[n] for n in U_NAMES],
+def plant_step_inputs(values: Mapping[str, float], n: int = 2) -> tuple[list[float], list[float], list[float]]:
+    """``(u, wind, f_ext)`` for :meth:`PlantModel.step` from the plant's input variables (``n``
+    joints)."""
+    return ([values[k] for k in u_names(n)],
             [values[f"wind.{k}"] for k in ("x", "y", "z")],
             [values[f"F_ext.{k}"] for k in ("x", "y", "z")])

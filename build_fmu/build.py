@@ -197,7 +197,26 @@ def _core_fmi_support():
     return _core_module("fmi_support")
 
 
-def _kernel_resources(name: str, folder: Path) -> tuple[dict[str, bytes], tuple, str]:
+def _arm(arm):
+    """The arm a build is for (None: the default arm)."""
+    return _core_module("arm").PAPER_ARM if arm is None else arm
+
+
+def _spec_of(name: str, arm):
+    """The variable table of FMU ``name`` for ``arm`` (``fmi_support.<model>_spec``)."""
+    function = getattr(_core_fmi_support(), _FMUS[name][1])
+    return function() if name == "UAVARMReference" else function(_arm(arm))
+
+
+def _arm_resources(name: str, arm) -> dict[str, bytes]:
+    """``resources/arm.json`` of the plant and the controller of a URDF arm (none for the default)."""
+    arm = _arm(arm)
+    if arm.is_paper or name == "UAVARMReference":
+        return {}
+    return {_core_fmi_support().ARM_RESOURCE: arm.to_json().encode("utf-8")}
+
+
+def _kernel_resources(name: str, folder: Path, arm=None) -> tuple[dict[str, bytes], tuple, str]:
     """Trace and compile the kernels that FMU ``name`` ships, as extra resources.
 
     Returns ``(resources, kernels, note)`` for :func:`patch_fmu` and :class:`BuiltFmu`.
@@ -206,7 +225,7 @@ def _kernel_resources(name: str, folder: Path) -> tuple[dict[str, bytes], tuple,
     compile_ = codegen.backend_choice() != "python" and codegen.find_compiler() is not None
     resources, kernels, notes = {}, [], []
     for module in KERNEL_PROVIDERS.get(name, ()):
-        for bundle, sources in _core_module(module).shipped_kernels().items():
+        for bundle, sources in _core_module(module).shipped_kernels(_arm(arm)).items():
             info = codegen.write_bundle(folder, bundle, sources, compile=compile_)
             for f in info["files"]:
                 resources[f"{KERNEL_FOLDER}/{f}"] = (folder / f).read_bytes()
@@ -275,7 +294,7 @@ def _var_meta(spec) -> dict[str, VarMeta]:
     }
 
 
-def build_one(name: str, out_dir: PathLike = DEFAULT_OUT) -> BuiltFmu:
+def build_one(name: str, out_dir: PathLike = DEFAULT_OUT, arm=None) -> BuiltFmu:
     """Build one FMU into ``out_dir/<name>.fmu`` (replacing an older one only on success).
 
     Parameters
@@ -284,6 +303,8 @@ def build_one(name: str, out_dir: PathLike = DEFAULT_OUT) -> BuiltFmu:
         One of :data:`FMU_NAMES`.
     out_dir : path
         Created if missing.
+    arm : uavarm.core.arm.Arm, optional
+        The arm of the plant and the controller (``uavarm build --arm``); default the kit's.
 
     Raises
     ------
@@ -295,7 +316,7 @@ def build_one(name: str, out_dir: PathLike = DEFAULT_OUT) -> BuiltFmu:
     start = time.perf_counter()
     script_name, spec_function = _FMUS[name]
     script = FMU_SRC / script_name
-    spec = getattr(_core_fmi_support(), spec_function)()
+    spec = _spec_of(name, arm)
     version = kit_version()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -303,16 +324,20 @@ def build_one(name: str, out_dir: PathLike = DEFAULT_OUT) -> BuiltFmu:
         with tempfile.TemporaryDirectory(prefix=f"uavarm_build_{name}_") as tmp:
             tmp = Path(tmp)
             staged_script, staged_core, staged_boot = _stage_sources(tmp / "src", script)
+            staged = [staged_core, staged_boot]
+            for rel, data in _arm_resources(name, arm).items():  # beside the script: read at build and run time
+                (tmp / "src" / rel).write_bytes(data)
+                staged.append(tmp / "src" / rel)
             # The id hashes the staged sources (the core under its bundled name), so it depends
             # neither on the temp folder nor on where the kit is installed.
-            build_id = source_build_id([staged_script, staged_core, staged_boot])
+            build_id = source_build_id([staged_script, *staged])
             requirements = requirements_for([staged_script, staged_core, staged_boot])
-            raw = build_slave_fmu(staged_script, [staged_core, staged_boot], tmp / "out", {})
+            raw = build_slave_fmu(staged_script, staged, tmp / "out", {})
             xml = finalize_model_description(
                 read_model_description_text(raw), _var_meta(spec), description=spec.description,
                 default_experiment=spec.default_experiment, version=version,
                 generation_tool=f"UAVARM {version} ({generation_tool(raw)})")
-            kernel_files, kernels, kernel_note = _kernel_resources(name, tmp / KERNEL_FOLDER)
+            kernel_files, kernels, kernel_note = _kernel_resources(name, tmp / KERNEL_FOLDER, arm)
             extra = {"requirements.txt": ("\n".join(requirements) + "\n").encode("utf-8"),
                      **build_stamp(build_id, core_package=CORE_BUNDLED_NAME, fmu=name, script=script.name,
                                    kit_version=version),
@@ -343,7 +368,8 @@ def build_one(name: str, out_dir: PathLike = DEFAULT_OUT) -> BuiltFmu:
 
 
 def build_all(out_dir: PathLike = DEFAULT_OUT, names: Optional[Iterable[str]] = None,
-              report: Optional[Callable[[BuiltFmu], None]] = None, native: Optional[bool] = None) -> list[BuiltFmu]:
+              report: Optional[Callable[[BuiltFmu], None]] = None, native: Optional[bool] = None,
+              arm=None) -> list[BuiltFmu]:
     """Build the FMUs ``names`` (default: all three) into ``out_dir``, and their native twins
     into ``out_dir/native`` (:func:`build_native`) and their FMI 3.0 twins into
     ``out_dir/fmi3``.
@@ -362,6 +388,9 @@ def build_all(out_dir: PathLike = DEFAULT_OUT, names: Optional[Iterable[str]] = 
         a :class:`NativeSkippedWarning` and the pythonfmu FMUs only. A native build that fails
         with a compiler present raises :class:`BuildError` in every case: it is a bug, not a
         missing tool.
+    arm : uavarm.core.arm.Arm, optional
+        The arm of the plant and the controller (``uavarm build --arm``, docs/arms.md); default
+        the kit's roll-tilt wrist.
 
     Returns
     -------
@@ -371,7 +400,7 @@ def build_all(out_dir: PathLike = DEFAULT_OUT, names: Optional[Iterable[str]] = 
     built = []
     names = FMU_NAMES if names is None else tuple(names)
     for name in names:
-        fmu = build_one(name, out_dir)
+        fmu = build_one(name, out_dir, arm)
         if report is not None:
             report(fmu)
         built.append(fmu)
@@ -388,11 +417,11 @@ def build_all(out_dir: PathLike = DEFAULT_OUT, names: Optional[Iterable[str]] = 
                       NativeSkippedWarning, stacklevel=2)
         return built
     for name in names:
-        fmu = build_native(name, Path(out_dir) / NATIVE_FOLDER)
+        fmu = build_native(name, Path(out_dir) / NATIVE_FOLDER, arm=arm)
         if report is not None:
             report(fmu)
     for name in names:  # the FMI 3.0 FMUs of the same C (issue 19)
-        fmu = build_native(name, Path(out_dir) / FMI3_FOLDER, fmi_version=3)
+        fmu = build_native(name, Path(out_dir) / FMI3_FOLDER, fmi_version=3, arm=arm)
         if report is not None:
             report(fmu)
     return built
@@ -465,7 +494,7 @@ class NativeBuilt:
         return "none (native C)"
 
 
-def native_model_description(name: str, guid: str, version: Optional[str] = None) -> str:
+def native_model_description(name: str, guid: str, version: Optional[str] = None, arm=None) -> str:
     """The native FMU's modelDescription.xml, from the same table as its pythonfmu twin's.
 
     The variables come from ``uavarm.core.fmi_support.<model>_spec()`` in spec order (value
@@ -478,7 +507,7 @@ def native_model_description(name: str, guid: str, version: Optional[str] = None
     """
     if name not in _FMUS:
         raise BuildError(f"unknown FMU {name!r}; known: {', '.join(FMU_NAMES)}")
-    spec = getattr(_core_fmi_support(), _FMUS[name][1])()
+    spec = _spec_of(name, arm)
     version = kit_version() if version is None else version
     root = ET.Element("fmiModelDescription", {
         "fmiVersion": "2.0", "modelName": name, "guid": guid,
@@ -575,13 +604,15 @@ def fmi3_model_description(fmi2_xml: str) -> str:
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
 
 
-def _native_resources(name: str) -> dict[str, bytes]:
+def _native_resources(name: str, arm=None) -> dict[str, bytes]:
     """``resources/`` of a native FMU: the Reference FMU's example waypoints, where the
-    pythonfmu twin has them (``reference.EXAMPLE_WAYPOINTS_RELATIVE``)."""
+    pythonfmu twin has them (``reference.EXAMPLE_WAYPOINTS_RELATIVE``); a URDF arm's
+    ``arm.json``, as the twin has it (the C has the arm built in: it reads no file)."""
     if name != "UAVARMReference":
         # Every FMU has its resources folder: the native layer, as the pythonfmu FMUs' loader,
         # refuses an fmi2Instantiate whose resources folder does not exist (error contract).
-        return {"README.txt": f"The resources folder of the native {name}; it reads no file from here.\n".encode()}
+        return {"README.txt": f"The resources folder of the native {name}; it reads no file from here.\n".encode(),
+                **_arm_resources(name, arm)}
     reference = _core_module("reference")
     return {reference.EXAMPLE_WAYPOINTS_RELATIVE: Path(reference.EXAMPLE_WAYPOINTS_FILE).read_bytes()}
 
@@ -596,7 +627,7 @@ def _content_hash(model_description: str, sources: dict, resources: dict) -> str
 
 
 def build_native(name: str, out_dir: PathLike, platforms: Optional[Iterable[str]] = None,
-                 fmi_version: int = 2) -> NativeBuilt:
+                 fmi_version: int = 2, arm=None) -> NativeBuilt:
     """Build the native FMU ``name`` into ``out_dir/<name>.fmu``.
 
     The generator writes the sources with placeholders for the GUID and the build id first;
@@ -617,6 +648,8 @@ def build_native(name: str, out_dir: PathLike, platforms: Optional[Iterable[str]
         2: the FMI 2.0 FMU (``fmi2Functions.c``); 3: the FMI 3.0 co-simulation FMU of the same
         C with ``fmi3Functions.c`` (issue 19; :func:`fmi3_model_description`, binaries under
         FMI 3's platform names). Each has its own GUID and build id.
+    arm : uavarm.core.arm.Arm, optional
+        The arm of the plant and the controller; default the kit's.
 
     Raises
     ------
@@ -628,21 +661,21 @@ def build_native(name: str, out_dir: PathLike, platforms: Optional[Iterable[str]
     start = time.perf_counter()
     version = kit_version()
     try:
-        resources = _native_resources(name)
+        resources = _native_resources(name, arm)
         if fmi_version not in (2, 3):
             raise BuildError(f"fmi_version {fmi_version!r}: 2 or 3")
 
         def description(guid: str) -> str:
-            xml2 = native_model_description(name, guid, version)
+            xml2 = native_model_description(name, guid, version, arm)
             return xml2 if fmi_version == 2 else fmi3_model_description(xml2)
 
-        draft = cgen.model_sources(name, _PLACEHOLDER_GUID, _PLACEHOLDER_BUILD_ID, fmi_version)
+        draft = cgen.model_sources(name, _PLACEHOLDER_GUID, _PLACEHOLDER_BUILD_ID, fmi_version, arm)
         digest = _content_hash(description(_PLACEHOLDER_GUID), draft, resources)
         guid, build_id = str(uuid.uuid5(_GUID_NAMESPACE, digest)), digest[:16]
         if fmi_version == 3:
             guid = "{" + guid + "}"  # FMI 3.0's instantiationToken, as Reference-FMUs write it
         xml = description(guid)
-        sources = cgen.model_sources(name, guid, build_id, fmi_version)
+        sources = cgen.model_sources(name, guid, build_id, fmi_version, arm)
         desc = native_platforms.BuildDescription(
             name, ("all.c",), tuple(sorted({str(Path(k).parent) for k in sources if k.endswith(".h")} - {"."})))
         fmu = native_platforms.build_native_fmu(Path(out_dir) / f"{name}.fmu", xml, sources, desc, resources,
@@ -651,6 +684,6 @@ def build_native(name: str, out_dir: PathLike, platforms: Optional[Iterable[str]
         raise
     except Exception as exc:
         raise BuildError(f"native {name}: {type(exc).__name__}: {exc}") from exc
-    n_variables = len(getattr(_core_fmi_support(), _FMUS[name][1])().variables)
+    n_variables = len(_spec_of(name, arm).variables)
     return NativeBuilt(name, fmu.path, guid, build_id, n_variables, fmu.platforms, fmu.skipped, fmu.sizes,
                        time.perf_counter() - start)

@@ -198,20 +198,15 @@ def _slave_module(name: str):
     return importlib.import_module(name)
 
 
-def _plant_envelope() -> dict:
-    """The plant slave's ``_envelope`` ({input: (bound, unit, what)}), in its order."""
-    slave = _slave_module("uavarm_plant_slave")
-    fn = getattr(slave, "input_envelope", None)
-    if fn is not None:
-        return dict(fn())
-    inst = slave.UAVARMPlant(instance_name="cgen", resources=None)  # reads its own tables
-    return dict(inst._envelope)
+def _plant_envelope(n: int) -> dict:
+    """The plant slave's input envelope for ``n`` joints ({input: (bound, unit, what)}), in its order."""
+    return dict(_slave_module("uavarm_plant_slave").input_envelope(n))
 
 
-def _controller_envelope(spec) -> dict:
+def _controller_envelope(spec, n: int) -> dict:
     slave = _slave_module("uavarm_controller_slave")
     inputs = set(spec.names("input"))
-    return {n: b for n, b in slave.input_envelope().items() if n in inputs}
+    return {k: b for k, b in slave.input_envelope(n).items() if k in inputs}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -241,13 +236,13 @@ typedef struct {
 """
 
 
-def _plant(spec, guid, build_id) -> tuple[str, str]:
+def _plant(spec, guid, build_id, arm) -> tuple[str, str]:
     from uavarm.core import fmi_support, plant
 
     slave = _slave_module("uavarm_plant_slave")
-    envelope = _plant_envelope()
-    setup = plant.setup_sources()
-    step = plant.shipped_kernels()["plant"]
+    envelope = _plant_envelope(arm.n)
+    setup = plant.setup_sources(arm)
+    step = plant.shipped_kernels(arm)["plant"]
     by_name = {k.name: k for k in step}
     vr_of = {v.name: k for k, v in enumerate(spec.variables)}
     params = spec.names("parameter")
@@ -255,7 +250,7 @@ def _plant(spec, guid, build_id) -> tuple[str, str]:
         raise ValueError("plant.setup_sources() takes the parameters in another order than plant_spec()")
     n = (by_name["outputs"].inputs[0][1] - 4 - 13) // 2
     size = 13 + 2 * n
-    u, wind, f_ext = fmi_support.plant_step_inputs({name: name for name in spec.names("input")})
+    u, wind, f_ext = fmi_support.plant_step_inputs({name: name for name in spec.names("input")}, n)
     step_inputs = list(u) + list(wind) + list(f_ext)
     out_names = plant.output_names(n)
     layout = {name: (start, k) for name, start, k in setup.layout}
@@ -278,10 +273,12 @@ def _plant(spec, guid, build_id) -> tuple[str, str]:
                 for name, (start, k) in layout.items()),
               f"#define N_FOLDED {len(setup.folded)}",
               f"#define VR_H_MAX {vr_of['solver.h_max']}",
-              "/* The validity envelope (plant.MAX_*) and the slave's MAX_SUBSTEPS. */",
+              "/* The validity envelope (plant.MAX_*; the joints' limits are in SETUP_PLANT, plant.joint_limits)",
+              " * and the slave's MAX_SUBSTEPS. */",
               f"#define MAX_SPEED {c_double(plant.MAX_SPEED)}",
               f"#define MAX_BODY_RATE {c_double(plant.MAX_BODY_RATE)}",
-              f"#define MAX_JOINT_RATE {c_double(plant.MAX_JOINT_RATE)}",
+              f"#define JOINT_LIMITS_AT {6 + 2 * n} /* in the plant vector: rate, lower, upper limits (N_JOINTS each) */",
+              "extern const char *const JOINT_NAMES[N_JOINTS]; /* the URDF joints' names */",
               f"#define MAX_DISTANCE {c_double(plant.MAX_DISTANCE)}",
               f"#define MAX_SUBSTEPS {int(slave.MAX_SUBSTEPS)}",
               "",
@@ -298,9 +295,10 @@ def _plant(spec, guid, build_id) -> tuple[str, str]:
             _array("fmi2ValueReference", "PARAM_VRS", [str(vr_of[p]) for p in params]),
             _array("fmi2ValueReference", "STEP_INPUT_VRS", [str(vr_of[p]) for p in step_inputs]),
             _array("int", "OUTPUT_AT", [str(out_names.index(name)) for name in spec.names("output")]),
+            "const char *const JOINT_NAMES[N_JOINTS] = {" + ", ".join(c_string(j) for j in arm.joint_names()) + "};\n",
             "const FoldedSlot FOLDED[" + str(max(len(setup.folded), 1)) + "] = {\n"
             + (",\n".join(_folded_rows(setup.folded, vr_of)) or '    {"", 0, 0, "", {-1, -1, -1, -1}}') + "\n};\n",
-            _parameter_rules_c(spec, params_rules("UAVARMPlant"), "plant_rules"),
+            _parameter_rules_c(spec, params_rules("UAVARMPlant", arm), "plant_rules"),
             defs]
     return "\n".join(header), "\n".join(body)
 
@@ -350,13 +348,13 @@ def _parameter_rules_c(spec, rules, kernel_name: str) -> str:
             "}\n")
 
 
-def _controller(spec, guid, build_id) -> tuple[str, str]:
+def _controller(spec, guid, build_id, arm) -> tuple[str, str]:
     from uavarm.core import control_law as law
     from uavarm.core import controller
 
-    envelope = _controller_envelope(spec)
-    setup = controller.setup_sources()
-    steps = {src.name: src for src in controller.shipped_kernels()["controller"]}
+    envelope = _controller_envelope(spec, arm.n)
+    setup = controller.setup_sources(arm)
+    steps = {src.name: src for src in controller.shipped_kernels(arm)["controller"]}
     vr_of = {v.name: k for k, v in enumerate(spec.variables)}
     params = spec.names("parameter")
     if tuple(setup.params) != tuple(params):
@@ -365,15 +363,16 @@ def _controller(spec, guid, build_id) -> tuple[str, str]:
     n = sum(1 for name in inputs if re.fullmatch(r"q[0-9]+", name))
     n_u = 4 + n
     # The law's flat outputs under their FMU names, as the slave maps them (its _from_law).
-    from uavarm.core.signals import U_NAMES
+    from uavarm.core.signals import u_names
 
+    U_NAMES = u_names(arm.n)
     slave = _slave_module("uavarm_controller_slave")
     law_names = tuple(U_NAMES) + tuple(slave._DIAGNOSTIC_NAMES[k] for k in law.DIAGNOSTICS)
     if len(U_NAMES) != n_u:
         raise ValueError(f"signals.U_NAMES has {len(U_NAMES)} commands, the controller's inputs {n} joints")
     kernels, rows, folded_rows = [], [], []
     max_state = max_setup = 0
-    modes = sorted(controller.MODES.items())
+    modes = sorted((value, mode) for value, mode in controller.MODES.items() if mode in controller.arm_modes(arm))
     for value, mode in modes:
         step = steps[law.kernel_name(mode)]
         su = setup.kernels[mode]
@@ -440,11 +439,11 @@ def _controller(spec, guid, build_id) -> tuple[str, str]:
             + (",\n".join(folded_rows) or '    {"", 0, 0, "", {-1, -1, -1, -1}}') + "\n};\n",
             defs,
             "const LawInfo LAWS[N_LAWS] = {\n" + ",\n".join(rows) + "\n};\n",
-            _parameter_rules_c(spec, params_rules("UAVARMController"), "controller_rules")]
+            _parameter_rules_c(spec, params_rules("UAVARMController", arm), "controller_rules")]
     return "\n".join(header), "\n".join(body)
 
 
-def _reference(spec, guid, build_id) -> tuple[str, str]:
+def _reference(spec, guid, build_id, arm) -> tuple[str, str]:
     from uavarm.core import reference
 
     protos, defs = _kernel_block(list(reference.kernel_sources()))
@@ -454,15 +453,19 @@ def _reference(spec, guid, build_id) -> tuple[str, str]:
     return "\n".join(header), "\n".join(body)
 
 
-def params_rules(model_name: str) -> tuple:
-    """The parameter rules the Python side checks for ``model_name`` (one table, both sides)."""
+def params_rules(model_name: str, arm=None) -> tuple:
+    """The parameter rules the Python side checks for ``model_name`` and ``arm`` (default: the
+    default arm; one table, both sides)."""
+    from uavarm.core.arm import PAPER_ARM
+
+    arm = PAPER_ARM if arm is None else arm
     if model_name == "UAVARMPlant":
-        from uavarm.core.params import PLANT_RULES
+        from uavarm.core.params import model_classes
 
-        return tuple(PLANT_RULES)
-    from uavarm.core.controller import CONTROLLER_RULES
+        return tuple(model_classes(arm).plant_rules)
+    from uavarm.core.controller import controller_rules
 
-    return tuple(CONTROLLER_RULES)
+    return tuple(controller_rules(arm))
 
 
 _GENERATORS: dict[str, Callable] = {
@@ -472,14 +475,15 @@ _GENERATORS: dict[str, Callable] = {
 }
 
 
-def _spec(model_name: str):
+def _spec(model_name: str, arm):
     from uavarm.core import fmi_support
 
-    return {"UAVARMPlant": fmi_support.plant_spec, "UAVARMController": fmi_support.controller_spec,
-            "UAVARMReference": fmi_support.reference_spec}[model_name]()
+    if model_name == "UAVARMReference":
+        return fmi_support.reference_spec()
+    return {"UAVARMPlant": fmi_support.plant_spec, "UAVARMController": fmi_support.controller_spec}[model_name](arm)
 
 
-def model_sources(model_name: str, guid: str, build_id: str, fmi_version: int = 2) -> dict[str, str]:
+def model_sources(model_name: str, guid: str, build_id: str, fmi_version: int = 2, arm=None) -> dict[str, str]:
     """Every file of the native FMU ``model_name``'s ``sources/`` folder, by its name there.
 
     Parameters
@@ -497,6 +501,8 @@ def model_sources(model_name: str, guid: str, build_id: str, fmi_version: int = 
         carries only its own layer: one ``all.c`` per version rather than one ``all.c`` with both
         layers behind a macro, so that a tool compiling ``sources/`` as
         ``buildDescription.xml`` says gets the FMU's version without a definition to pass.
+    arm : uavarm_core.arm.Arm, optional
+        The arm the plant and the controller are for (default: the default arm).
 
     Returns
     -------
@@ -513,8 +519,11 @@ def model_sources(model_name: str, guid: str, build_id: str, fmi_version: int = 
     for what, text in (("guid", guid), ("build id", build_id)):
         if not text or any(c.isspace() for c in text) or not text.isprintable():
             raise ValueError(f"{what} {text!r}: must be printable, without spaces")
-    spec = _spec(model_name)
-    header, body = _GENERATORS[model_name](spec, guid, build_id)
+    from uavarm.core.arm import PAPER_ARM
+
+    arm = PAPER_ARM if arm is None else arm
+    spec = _spec(model_name, arm)
+    header, body = _GENERATORS[model_name](spec, guid, build_id, arm)
     stamp = (f"/* Generated by build_fmu/cgen.py from uavarm_core ({model_name}); do not edit: build the FMUs "
              f"again. */\n")
     files: dict[str, str] = {}

@@ -55,8 +55,21 @@ def cmd_build(args) -> int:
 
     from .scenarios import FMU_FILES
 
+    arm = None
+    if getattr(args, "arm", None):
+        from uavarm.core.urdf import load_arm
+
+        arm = load_arm(args.arm, tool=args.tool)
+        joints = ", ".join(f"{j.name} ({j.lower:g}..{j.upper:g} rad)" for j in arm.joints)
+        print(f"{args.arm}: arm {arm.name}, {arm.n} joints from link {arm.root} to {arm.tool_link}: {joints}")
+        for note in arm.notes:
+            print(f"{args.arm}: {note}")
+    elif getattr(args, "tool", None):
+        from .scenarios import ScenarioError
+
+        raise ScenarioError("--tool picks the tool link of a URDF: give --arm ARM.urdf too")
     built = build_all(Path(args.dist), report=lambda f: print(
-        f"{f.path}  {f.n_variables} variables, {f.seconds:.1f} s", flush=True))
+        f"{f.path}  {f.n_variables} variables, {f.seconds:.1f} s", flush=True), arm=arm)
     try:
         from .ssp import write_ssp
     except ImportError:
@@ -321,7 +334,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--debug", action="store_true",
                     help="show the Python traceback of an error (anywhere on the command line)")
     sub = ap.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
-    sub.add_parser("build", help="build the three FMUs and the SSP")
+    b = sub.add_parser("build", help="build the three FMUs and the SSP (for your own arm with --arm)")
+    b.add_argument("--arm", metavar="ARM.urdf", default=None,
+                   help="build the plant and the controller for the serial revolute arm of this URDF "
+                        "(docs/arms.md); default: the kit's roll-tilt wrist")
+    b.add_argument("--tool", metavar="LINK", default=None,
+                   help="the URDF's tool link, where its tree has several leaves")
     sub.add_parser("list", help="list the scenarios")
     r = sub.add_parser("run", help="run a scenario through the FMUs")
     r.add_argument("scenario")

@@ -51,6 +51,21 @@ def fmu_paths(dist: Path) -> dict[str, Path]:
     return paths
 
 
+def fmu_arm(path: Path):
+    """The arm a plant or controller FMU was built for: its ``resources/arm.json``
+    (``uavarm build --arm``), else the kit's default arm."""
+    import zipfile
+
+    from uavarm.core.arm import PAPER_ARM, Arm
+    from uavarm.core.fmi_support import ARM_RESOURCE
+
+    with zipfile.ZipFile(path) as z:
+        try:
+            return Arm.from_json(z.read(f"resources/{ARM_RESOURCE}").decode("utf-8"))
+        except KeyError:
+            return PAPER_ARM
+
+
 def _start_values(path: Path) -> dict:
     md = read_model_description(str(path))
     return {v.name: v.start for v in md.modelVariables if v.causality == "parameter"}
@@ -249,12 +264,18 @@ def scenario_run(name: str, dist: Path, *, mode: str = "coordinated", t_end: flo
     start = reference_start(paths["reference"], ref_params)
     p_E, euler_E = start.p, start.euler
     plant_defaults = _start_values(paths["plant"])
-    arm = {k: float(sets["plant"].get(k, plant_defaults[k])) for k in ("arm.d0", "arm.l1", "arm.l2")}
-    reach = arm["arm.d0"] + arm["arm.l1"] + arm["arm.l2"]  # hanging arm, q = 0: straight below B
-    placement = {
-        "init.p.x": p_E[0], "init.p.y": p_E[1], "init.p.z": p_E[2] + reach,
-        "init.euler.phi": 0.0, "init.euler.theta": 0.0, "init.euler.psi": euler_E[2],
-    }
+    urdf_arm = fmu_arm(paths["plant"])
+    if urdf_arm.is_paper:
+        arm = {k: float(sets["plant"].get(k, plant_defaults[k])) for k in ("arm.d0", "arm.l1", "arm.l2")}
+        reach = arm["arm.d0"] + arm["arm.l1"] + arm["arm.l2"]  # hanging arm, q = 0: straight below B
+        placement = {
+            "init.p.x": p_E[0], "init.p.y": p_E[1], "init.p.z": p_E[2] + reach,
+            "init.euler.phi": 0.0, "init.euler.theta": 0.0, "init.euler.psi": euler_E[2],
+        }
+    else:
+        from uavarm.core.closed_loop import arm_placement
+
+        placement = arm_placement(urdf_arm, {**plant_defaults, **sets["plant"]}.__getitem__, p_E, euler_E)
     plant_params = {**placement, **sets["plant"]}
     ctrl_params = {"mode": MODES[mode], **sets["controller"]}
     if t_end is None:

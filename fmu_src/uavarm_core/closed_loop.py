@@ -14,14 +14,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import control_law as law
-from .controller import Controller, ControllerParams, Measurement, Reference
-from .params import PlantParams
-from .paramtools import set_param
+from .arm import PAPER_ARM, Arm
+from .controller import Controller, ControllerParams, Measurement, Reference, controller_params_class
+from .params import PlantParams, arm_of, model_classes
+from .paramtools import get_param, set_param
 from .plant import PlantModel
 from .reference import (REF_OUTPUTS, WAYPOINT_HOLD, RefSample, ReferenceGenerator, ReferenceParams,
                         get_scenario)
 from .rotation import euler_to_rot, so3_log
-from .signals import REF_NAMES, STATE_NAMES
+from .signals import REF_NAMES, arm_signals
 
 # Where the controller's reference inputs and the plant's disturbances sit in the reference
 # generator's sample vector.
@@ -33,13 +34,42 @@ _DIAGNOSTICS = {"V": "lyapunov.V", "err_pos": "err.pos", "err_att": "err.att",
                 "V1": "lyapunov.V1", "V2": "lyapunov.V2", "V3": "lyapunov.V3"}
 
 
+def arm_placement(arm: Arm, value, p_E, euler_E) -> dict:
+    """The plant's ``init.*`` that start a URDF arm at rest at its neutral posture (``init.q<k>``
+    of ``value``), the body level, the tool point on ``p_E`` and the EE yaw on ``euler_E[2]``
+    (docs/arms.md, "Scenarios"). ``value(name)`` gives the plant's parameters (body, payload,
+    ``init.q<k>``)."""
+    from .dynamics import chain_kinematics, tool_point
+
+    q0 = np.array([float(value(f"init.q{k}")) for k in range(1, arm.n + 1)])
+    chain = arm.chain(float(value("body.m")), [float(value(f"body.I.{k}")) for k in ("xx", "yy", "zz")],
+                      float(value("payload.m")))
+    R_BE = chain_kinematics(chain, q0).R_B[-1]
+    psi = float(euler_E[2]) - math.atan2(R_BE[1, 0], R_BE[0, 0])
+    p = np.asarray(p_E, dtype=float) - euler_to_rot(np.array([0.0, 0.0, psi])) @ tool_point(chain, q0)
+    out = {"init.p.x": float(p[0]), "init.p.y": float(p[1]), "init.p.z": float(p[2]),
+           "init.euler.phi": 0.0, "init.euler.theta": 0.0, "init.euler.psi": psi}
+    for k in range(1, arm.n + 1):
+        out[f"init.q{k}"], out[f"init.dq{k}"] = float(q0[k - 1]), 0.0
+    for v in ("v", "omega"):
+        for c in ("x", "y", "z"):
+            out[f"init.{v}.{c}"] = 0.0
+    return out
+
+
 def place_plant(plant: PlantParams, p_E: np.ndarray, euler_E: np.ndarray) -> PlantParams:
     """Plant parameters whose initial state puts the EE at ``p_E``: at rest, level, arm hanging
-    (``q = 0``), UAV yaw = the EE yaw (docs/model.md, "Scenarios")."""
+    (``q = 0``; a URDF arm: at its neutral posture, :func:`arm_placement`), UAV yaw = the EE yaw
+    (docs/model.md, "Scenarios")."""
     from .chain import arm_chain
     from .dynamics import tool_point
 
     out = copy.deepcopy(plant)
+    arm = arm_of(out)
+    if not arm.is_paper:
+        for name, v in arm_placement(arm, lambda k: get_param(out, k), p_E, euler_E).items():
+            set_param(out, name, v)
+        return out
     psi = float(euler_E[2])
     r_E = tool_point(arm_chain(out), np.zeros(2))
     p = np.asarray(p_E) - euler_to_rot(np.array([0.0, 0.0, psi])) @ r_E
@@ -54,14 +84,15 @@ def place_plant(plant: PlantParams, p_E: np.ndarray, euler_E: np.ndarray) -> Pla
 
 
 def measurement_from_outputs(y: dict) -> Measurement:
-    """The controller's inputs from the plant's outputs, name to name."""
+    """The controller's inputs from the plant's outputs, name to name (any number of joints)."""
+    n = sum(1 for k in y if k.startswith("q") and k[1:].isdigit())
     return Measurement(
         p=np.array([y["p.x"], y["p.y"], y["p.z"]]),
         quat=np.array([y["quat.w"], y["quat.x"], y["quat.y"], y["quat.z"]]),
         v=np.array([y["v.x"], y["v.y"], y["v.z"]]),
         omega=np.array([y["omega.x"], y["omega.y"], y["omega.z"]]),
-        q=np.array([y["q1"], y["q2"]]),
-        dq=np.array([y["dq1"], y["dq2"]]),
+        q=np.array([y[f"q{k}"] for k in range(1, n + 1)]),
+        dq=np.array([y[f"dq{k}"] for k in range(1, n + 1)]),
     )
 
 
@@ -89,6 +120,7 @@ class LoopConfig:
     reference_set: dict = field(default_factory=dict)
     place: bool = True
     full_tau: bool = False
+    arm: Arm = PAPER_ARM
 
 
 def run_loop(cfg: LoopConfig, progress=None) -> dict[str, np.ndarray]:
@@ -103,13 +135,13 @@ def run_loop(cfg: LoopConfig, progress=None) -> dict[str, np.ndarray]:
     for k, v in cfg.reference_set.items():
         set_param(rp, k, v)
     ref = ReferenceGenerator(rp)
-    pp = PlantParams()
+    pp = model_classes(cfg.arm).PlantParams()
     if cfg.place:
         p_E0, eul0 = ref.initial_pose()
         pp = place_plant(pp, p_E0, eul0)
     for k, v in cfg.plant_set.items():
         set_param(pp, k, v)
-    cp = ControllerParams()
+    cp = controller_params_class(cfg.arm)()
     cp.mode = int(cfg.mode)
     for k, v in cfg.controller_set.items():
         set_param(cp, k, v)
@@ -133,7 +165,7 @@ def run_loop(cfg: LoopConfig, progress=None) -> dict[str, np.ndarray]:
     # Everything on flat float lists: the plant's state outputs and the reference, name to
     # name, as the FMU master connects them.
     names = plant.output_names
-    state_of = itemgetter(*(names.index(name) for name in STATE_NAMES))
+    state_of = itemgetter(*(names.index(name) for name in arm_signals(cfg.arm)["STATE_NAMES"]))
     ref_of, wind_of, f_ext_of = itemgetter(*_REF_AT), itemgetter(*_WIND_AT), itemgetter(*_FEXT_AT)
     for k in range(nsteps + 1):
         t = k * h

@@ -142,6 +142,7 @@ def loops():
     return {arm: _circle_and_wrist(arm) for arm in ARMS}
 
 
+@pytest.mark.long  # closed loops of 20 s: the long profile (README, "Tests")
 @pytest.mark.parametrize("arm", sorted(ARMS))
 def test_circle_and_wrist_track_as_the_two_joint_arm_does(loops, arm):
     runs, lo, hi = loops[arm]
@@ -223,6 +224,7 @@ def test_the_posture_task_does_not_disturb_the_ee(arm):
     assert np.allclose(p1, p2, rtol=0.0, atol=1e-9 * (1.0 + np.max(np.abs(p1))))
 
 
+@pytest.mark.long  # closed loops of 20 s: the long profile (README, "Tests")
 def test_the_ee_does_not_see_the_posture_gain_in_closed_loop():
     """circle on the 4-joint arm at two posture gains: the EE paths agree to 0.05 mm and
     1e-5 rad, although the gains differ by 4x."""
@@ -233,6 +235,7 @@ def test_the_ee_does_not_see_the_posture_gain_in_closed_loop():
     assert np.max(np.abs(e1 - e2)) <= 1e-5
 
 
+@pytest.mark.long  # closed loops of 20 s: the long profile (README, "Tests")
 def test_the_general_path_on_the_roll_tilt_wrist_tracks_as_its_closed_form():
     chain = arm_chain(PlantParams())
     closed = gain_vector(ControllerParams(), "coordinated", DT)

@@ -234,7 +234,7 @@ def test_arm3_and_arm4_are_as_documented():
     assert a3.notes == ("link gripper folded into forearm (fixed joint gripper_mount)",)
     assert a4.joint_names() == ("yaw", "shoulder", "elbow", "wrist")
     assert_allclose([l.axis for l in a4.links],
-                    [[0, 0, 1], [0, 1, 0], [0, 1, 0], [0, 1 / math.sqrt(2), 1 / math.sqrt(2)]], atol=1e-15)
+                    [[0, 0, 1], [1, 0, 0], [0, 1, 0], [0, 1 / math.sqrt(2), 1 / math.sqrt(2)]], atol=1e-15)
     assert_allclose(sum(l.mass for l in a4.links), 0.29, rtol=1e-12)
     assert_allclose(_total_length(a4), 0.39, rtol=1e-12)
     for arm in (a3, a4):

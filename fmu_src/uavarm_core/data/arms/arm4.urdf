@@ -1,9 +1,10 @@
 <?xml version="1.0"?>
-<!-- A 4-joint yaw-pitch-pitch-wrist arm hanging below the UAV body: 0.39 m from the yaw joint to
+<!-- A 4-joint yaw-roll-pitch-wrist arm hanging below the UAV body: 0.39 m from the yaw joint to
      the tool, 0.29 kg. The body is the kit's default (1.5 kg). Joints: a base yaw about z at
-     0.05 m below the body CoM; a shoulder and an elbow about the yaw link's y (written as x in a
-     frame turned by rpy yaw = +90 deg); a wrist about (0, 1, 1)/sqrt(2) (the frame turned back by
-     rpy yaw = -90 deg). The upper arm's inertia has its own rpy and the wrist link full products
+     0.05 m below the body CoM; a shoulder about the yaw link's x (written as -y in a frame turned
+     by rpy yaw = +90 deg) and an elbow about its y (written as x in that frame); a wrist about
+     (0, 1, 1)/sqrt(2) (the frame turned back by rpy yaw = -90 deg). With the shoulder about x
+     the arm can roll the EE at the hanging posture (a yaw-pitch-pitch arm cannot). The upper arm's inertia has its own rpy and the wrist link full products
      of inertia, so every rotation of the reader is used. The tool link is fixed to the wrist. -->
 <robot name="arm4">
   <link name="body">
@@ -32,7 +33,7 @@
     <parent link="yaw_link"/>
     <child link="upper_arm"/>
     <origin xyz="0.0 0.0 -0.03" rpy="0.0 0.0 1.5707963267948966"/>
-    <axis xyz="1.0 0.0 0.0"/>
+    <axis xyz="0.0 -1.0 0.0"/>
     <limit lower="-2.0" upper="2.0" effort="4.0" velocity="8.0"/>
     <dynamics damping="0.01"/>
   </joint>

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from . import scalar
+from .aero import AeroParams
 from .paramtools import (ParameterError, Rule, check_rules, finite_rules, group, iter_params, param,
                          rules_source, vector)
 
@@ -116,11 +118,22 @@ class ModelParams:
 
 
 @dataclass
+class PlantRotorParams(RotorParams):
+    """The plant's rotors: the model's, plus what the aerodynamics need (docs/model.md, "Rotor
+    aerodynamics"; the controller's model copy has no aerodynamics)."""
+
+    k_eta: float = param(0.0, "N.s2/rad2", "rotor thrust coefficient, f_i = k_eta Omega_i^2 (0 = no aerodynamics)")
+    radius: float = param(0.0, "m", "rotor radius, for the ground effect (0 = no ground effect)")
+
+
+@dataclass
 class PlantParams(ModelParams):
     """Everything the plant FMU exposes as parameters (docs/model.md, "Parameters")."""
 
+    rotor: PlantRotorParams = group(PlantRotorParams)
     solver: SolverParams = group(SolverParams)
     init: InitParams = group(InitParams)
+    aero: AeroParams = group(AeroParams)
 
 
 # Upper bound on the internal step: beyond this RK4 on this model stops being accurate.
@@ -167,12 +180,22 @@ def _model_rules() -> list:
     return rules
 
 
+# The aerodynamics' rules: coefficients non-negative, and a rotor speed to multiply them by.
+_AERO_RULES = [Rule((n,), lambda v: v >= 0.0, f"{n} = {{0}}: must be non-negative")
+               for n in ("rotor.k_eta", "rotor.radius", "aero.k_d", "aero.k_z", "aero.k_h", "aero.k_flap",
+                         "aero.c_D.x", "aero.c_D.y", "aero.c_D.z")] + [
+    Rule(("rotor.k_eta", "aero.k_d", "aero.k_z", "aero.k_flap"),
+         lambda k, d, z, fl: scalar.select(k > 0.0, 0.0, d + z + fl) <= 0.0,
+         "rotor.k_eta = {0}: aero.k_d, aero.k_z and aero.k_flap ({1}, {2}, {3}) act through the rotor speed "
+         "sqrt(f / rotor.k_eta); set rotor.k_eta > 0")]
+
+
 # The declarative rules (paramtools.Rule; format in paramtools' docstring), in the order they
 # are checked: every Real finite, then the model's own rules (then, for the plant, the solver's).
 MODEL_RULES = tuple(_model_rules())
 PLANT_RULES = tuple(finite_rules(PlantParams()) + list(MODEL_RULES) + [
     Rule(("solver.h_max",), lambda h: (h > 0.0, h <= H_MAX_LIMIT),
-         f"solver.h_max = {{0}}: must be in (0, {H_MAX_LIMIT}] s")])
+         f"solver.h_max = {{0}}: must be in (0, {H_MAX_LIMIT}] s")] + _AERO_RULES)
 
 
 def plant_rules_source():

@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass
 
 from . import codegen, scalar, signals
+from .aero import AERO_CONSTANTS, aero_active, aero_constants_rec, air_outputs_rec, body_wrench_rec
 from .chain import Chain, arm_chain, arm_description
 from .fastdyn import (ChainConstants, FastDynamics, articulated_body_accel, chain_numbers_rec,
                       chain_vector_of, energy_rec, tool_kinematics_rec)
@@ -103,7 +104,7 @@ def _euler_of(R):
 # The step and the outputs on scalars (floats, or traced into the kernels).
 # ---------------------------------------------------------------------------------------------
 
-def plant_derivative(accel, cp, layout: StateLayout, x, wrench, tau_joint, wind, f_ext):
+def plant_derivative(accel, cp, layout: StateLayout, x, wrench, tau_joint, wind, f_ext, air=None):
     """``dx/dt`` (eq. (1) solved for ``dxi/dt``, with ``dp/dt = R v_B``, ``dquat/dt``, ``dq``).
 
     Parameters
@@ -118,6 +119,10 @@ def plant_derivative(accel, cp, layout: StateLayout, x, wrench, tau_joint, wind,
     tau_joint : n scalars, [N.m] (already clamped)
     wind : 3 scalars, [m/s] in W
     f_ext : 3 scalars, [N] in W at the tool point
+    air : callable, optional
+        ``air(R, p, v_air, omega_B) -> (wrench, extra)``: the rotors' wrench (replacing
+        ``wrench``) and the aerodynamic force and moment ``extra`` (6 scalars, in B) at this
+        state (:func:`uavarm_core.aero.body_wrench_rec`). None: no aerodynamics.
 
     Returns
     -------
@@ -129,16 +134,24 @@ def plant_derivative(accel, cp, layout: StateLayout, x, wrench, tau_joint, wind,
     xi = x[layout.xi]
     vx, vy, vz, wx, wy, wz = xi[0], xi[1], xi[2], xi[3], xi[4], xi[5]
     dq = xi[6:]
-    f, tx, ty, tz = wrench
+    f, tx, ty, tz = wrench if air is None else (None,) * 4
     # Drag acts on the air-relative velocity, wind taken to B: R^T wind.
     ax = vx - (R[0] * wind[0] + R[3] * wind[1] + R[6] * wind[2])
     ay = vy - (R[1] * wind[0] + R[4] * wind[1] + R[7] * wind[2])
     az = vz - (R[2] * wind[0] + R[5] * wind[1] + R[8] * wind[2])
     fr = cp[6]
-    tau = [
-        -cp[0] * ax, -cp[1] * ay, f - cp[2] * az,
-        tx - cp[3] * wx, ty - cp[4] * wy, tz - cp[5] * wz,
-    ] + [tau_joint[i] - fr * dq[i] for i in range(layout.n)]
+    if air is None:
+        tau = [
+            -cp[0] * ax, -cp[1] * ay, f - cp[2] * az,
+            tx - cp[3] * wx, ty - cp[4] * wy, tz - cp[5] * wz,
+        ]
+    else:
+        (f, tx, ty, tz), e = air(R, x[layout.p], (ax, ay, az), (wx, wy, wz))
+        tau = [
+            -cp[0] * ax + e[0], -cp[1] * ay + e[1], f - cp[2] * az + e[2],
+            tx - cp[3] * wx + e[3], ty - cp[4] * wy + e[4], tz - cp[5] * wz + e[5],
+        ]
+    tau = tau + [tau_joint[i] - fr * dq[i] for i in range(layout.n)]
     dxi = accel(R, q, xi, tau, f_ext)
     dp = [
         R[0] * vx + R[1] * vy + R[2] * vz,
@@ -177,9 +190,11 @@ def rk4_substep(deriv, x, w0, w_mid, w_end, h):
     return x
 
 
-def output_vector_rec(K: ChainConstants, g, layout: StateLayout, x, thrust):
+def output_vector_rec(K: ChainConstants, g, layout: StateLayout, x, thrust, rc, ac, wind):
     """All outputs at the state ``x`` with rotor thrusts ``thrust``, in the order of
-    :func:`output_names` (state, Euler angles, EE pose and rates, thrusts, energy)."""
+    :func:`output_names` (state, Euler angles, EE pose and rates, thrusts, energy, then the
+    aerodynamic wrench and ground factors of :func:`uavarm_core.aero.air_outputs_rec` with the
+    rotor constants ``rc``, the aerodynamic ones ``ac`` and the wind [m/s, W] of the last step)."""
     qw, qx, qy, qz = x[3], x[4], x[5], x[6]
     R = _quat_rot(qw, qx, qy, qz)
     q, xi = x[layout.q], x[layout.xi]
@@ -198,9 +213,13 @@ def output_vector_rec(K: ChainConstants, g, layout: StateLayout, x, thrust):
         (sp * wE[1] + cp * wE[2]) / ct,
     ]
     energy = energy_rec(K, g, x[layout.p], R, q, xi)
+    v = x[layout.v]
+    va = [v[k] - (R[k] * wind[0] + R[3 + k] * wind[1] + R[6 + k] * wind[2]) for k in range(3)]
+    A = [rc[0:4], rc[4:8], rc[8:12], rc[12:16]]
+    air = air_outputs_rec(ac, A, thrust, R, x[layout.p], va, x[layout.omega])
     return (list(x[layout.p]) + [qw, qx, qy, qz] + list(_euler_of(R)) + list(x[layout.v])
             + list(x[layout.omega]) + list(q) + list(x[layout.dq]) + list(pE) + list(eul_E)
-            + list(vE) + rates + list(thrust) + [energy])
+            + list(vE) + rates + list(thrust) + [energy] + air)
 
 
 def output_names(n: int) -> tuple[str, ...]:
@@ -232,7 +251,7 @@ def _step_input_layout(n: int):
 N_ENVELOPE = 5
 
 
-def plant_substep(accel, cp, rc, layout: StateLayout, s, c):
+def plant_substep(accel, cp, rc, layout: StateLayout, s, c, ac=None):
     """One internal step of the plant: rotors, joint torque limits and :func:`rk4_substep`.
 
     Parameters
@@ -258,6 +277,10 @@ def plant_substep(accel, cp, rc, layout: StateLayout, s, c):
         The state and thrusts after the step, then the body speed [m/s], body rate [rad/s],
         distance from the origin [m], largest joint rate [rad/s] and the sum of squares of the
         state (not finite when the state is not).
+    ac : sequence of 10 scalars, optional
+        :data:`uavarm_core.aero.AERO_CONSTANTS`: the rotors' wrench with aerodynamics
+        (:func:`uavarm_core.aero.body_wrench_rec`) at each evaluation. None: the thrusts' wrench
+        alone, as without aerodynamics.
     """
     size = layout.size
     x, thrust = list(s[:size]), list(s[size:size + 4])
@@ -272,10 +295,19 @@ def plant_substep(accel, cp, rc, layout: StateLayout, s, c):
     th_mid = [scalar.select(lagged, f, fc) for f, fc in zip(lag_rec(thrust, f_cmd, c[ihalf]), f_cmd)]
     th_end = [scalar.select(lagged, f, fc) for f, fc in zip(lag_rec(thrust, f_cmd, c[ifull]), f_cmd)]
 
-    def deriv(xs, w):
-        return plant_derivative(accel, cp, layout, xs, w, tau_joint, wind, f_ext)
+    if ac is None:
+        def deriv(xs, w):
+            return plant_derivative(accel, cp, layout, xs, w, tau_joint, wind, f_ext)
 
-    xn = rk4_substep(deriv, x, wrench_rec(A, th0), wrench_rec(A, th_mid), wrench_rec(A, th_end), h)
+        xn = rk4_substep(deriv, x, wrench_rec(A, th0), wrench_rec(A, th_mid), wrench_rec(A, th_end), h)
+    else:  # the rotors' wrench depends on the state: deriv gets the thrusts
+        def deriv(xs, th):
+            def air(R, p, va, om):
+                return body_wrench_rec(ac, A, th, R, p, va, om)[:2]
+
+            return plant_derivative(accel, cp, layout, xs, None, tau_joint, wind, f_ext, air)
+
+        xn = rk4_substep(deriv, x, th0, th_mid, th_end, h)
     v, w, p, dq = xn[layout.v], xn[layout.omega], xn[layout.p], xn[layout.dq]
     jrate = 0.0
     for d in dq:
@@ -293,9 +325,11 @@ def plant_kernels(K: ChainConstants, g: float, cp, rc, fold: bool = True) -> lis
     with ``fold=False`` for the axes of ``K`` only: no zero of the constants folds).
 
     ``step_free(s, c)`` and ``step_force(s, c)`` (without and with the tool force) are
-    :func:`plant_substep`; ``outputs(s)`` is :func:`output_vector_rec` of ``s = x + thrust``.
-    Constant vectors: ``chain`` (:meth:`ChainConstants.vector`), ``plant`` (``cp``) and
-    ``rotor`` (``rc``).
+    :func:`plant_substep` without aerodynamics, ``step_free_aero`` and ``step_force_aero`` with
+    them (the constant vector ``aero`` never folded: they serve every aerodynamic parameter
+    value); ``outputs(s, w)`` is :func:`output_vector_rec` of ``s = x + thrust`` and the wind
+    ``w`` of the last step. Constant vectors: ``chain`` (:meth:`ChainConstants.vector`), ``plant``
+    (``cp``), ``rotor`` (``rc``) and, for the aerodynamic kernels and ``outputs``, ``aero``.
 
     Returns
     -------
@@ -304,24 +338,30 @@ def plant_kernels(K: ChainConstants, g: float, cp, rc, fold: bool = True) -> lis
     n = K.n
     layout = StateLayout(n)
     consts = [("chain", None), ("plant", None), ("rotor", None)]
+    consts_aero = consts + [("aero", None)]
+    n_aero = len(AERO_CONSTANTS)
     out = []
-    for name, with_force in (("step_free", False), ("step_force", True)):
+    for name, with_force, with_aero in (("step_free", False, False), ("step_force", True, False),
+                                        ("step_free_aero", False, True), ("step_force_aero", True, True)):
         tr = codegen.Tracer()
         Ks, gs = K.traced(tr, g, fold=fold)
         cps, rcs = tr.constants("plant", cp, fold=fold), tr.constants("rotor", rc, fold=fold)
+        acs = tr.constants("aero", [0.0] * n_aero, fold=False) if with_aero else None
         s, c = tr.inputs("s", layout.size + 4), tr.inputs("c", 14 + n)
 
         def accel(R, q, xi, tau, F, Ks=Ks, gs=gs, with_force=with_force):
             return articulated_body_accel(Ks, gs, R, q, xi, tau, F if with_force else None)
 
-        out.append(tr.kernel(name, [("s", s), ("c", c)], plant_substep(accel, cps, rcs, layout, s, c), consts))
+        out.append(tr.kernel(name, [("s", s), ("c", c)], plant_substep(accel, cps, rcs, layout, s, c, acs),
+                             consts_aero if with_aero else consts))
     tr = codegen.Tracer()
     Ks, gs = K.traced(tr, g, fold=fold)
     tr.constants("plant", cp, fold=fold)
-    tr.constants("rotor", rc, fold=fold)
-    s = tr.inputs("s", layout.size + 4)
-    y = output_vector_rec(Ks, gs, layout, s[:layout.size], s[layout.size:])
-    out.append(tr.kernel("outputs", [("s", s)], y, consts))
+    rcs = tr.constants("rotor", rc, fold=fold)
+    acs = tr.constants("aero", [0.0] * n_aero, fold=False)
+    s, w = tr.inputs("s", layout.size + 4), tr.inputs("w", 3)
+    y = output_vector_rec(Ks, gs, layout, s[:layout.size], s[layout.size:], rcs, acs, w)
+    out.append(tr.kernel("outputs", [("s", s), ("w", w)], y, consts_aero))
     return out
 
 
@@ -335,7 +375,7 @@ def plant_library(K: ChainConstants, g: float, cp, rc, backend: str | None = Non
     cached on disk)."""
     want = backend or codegen.backend_choice()
     group = (K.n, tuple(tuple(a) for a in K.axis), want)
-    consts = {"chain": K.vector(g), "plant": list(cp), "rotor": list(rc)}
+    consts = {"chain": K.vector(g), "plant": list(cp), "rotor": list(rc), "aero": [0.0] * len(AERO_CONSTANTS)}
     return _LIBRARIES.get(group, consts, lambda: codegen.KernelLibrary(
         plant_kernels(K, g, cp, rc), tag=f"plant-n{K.n}", backend=want))
 
@@ -401,7 +441,8 @@ def plant_constants_rec(value) -> dict:
     g = value("g")
     return {"chain": chain_vector_of(chain_numbers_rec(arm_description(value)), g),
             "plant": [value(k) for k in PLANT_CP],
-            "rotor": rotor_constants_rec(value("rotor.L"), value("rotor.kappa"), value("rotor.f_max"))}
+            "rotor": rotor_constants_rec(value("rotor.L"), value("rotor.kappa"), value("rotor.f_max")),
+            "aero": aero_constants_rec(value)}
 
 
 def plant_constants(params: PlantParams) -> dict:
@@ -411,7 +452,7 @@ def plant_constants(params: PlantParams) -> dict:
 
 
 # Order of plant_setup's outputs.
-SETUP_VECTORS = ("chain", "plant", "rotor")
+SETUP_VECTORS = ("chain", "plant", "rotor", "aero")
 
 
 FoldedSlot = codegen.FoldedSlot
@@ -426,8 +467,8 @@ class SetupSources:
     kernels : tuple of uavarm_core.codegen.KernelSource
         No constant vectors; ``p`` is the vector of :attr:`params` (value-reference order):
 
-        * ``plant_setup(p) -> [chain (86), plant (8), rotor (33)]``: the step kernels' constant
-          vectors ``chain``, ``plant``, ``rotor`` concatenated (:attr:`layout`);
+        * ``plant_setup(p) -> [chain (86), plant (8), rotor (33), aero (10)]``: the kernels'
+          constant vectors ``chain``, ``plant``, ``rotor``, ``aero`` concatenated (:attr:`layout`);
         * ``plant_initial(p) -> [x (17), thrust (4)]``: the initial state (``init.*``, the
           motors at the hover share of the weight), :func:`initial_state`;
         * ``plant_tail(p, h) -> [h, decay(h/2), decay(h), lagged]``: the step kernels' inputs
@@ -486,7 +527,9 @@ def initial_outputs(params: PlantParams) -> dict[str, float]:
     validate_plant_params(params)
     chain = arm_chain(params)
     x, thrust = initial_state(params, chain)
-    values = output_vector_rec(ChainConstants(chain), float(params.g), StateLayout(chain.n), x, thrust)
+    c = plant_constants(params)
+    values = output_vector_rec(ChainConstants(chain), float(params.g), StateLayout(chain.n), x, thrust,
+                               c["rotor"], c["aero"], [0.0, 0.0, 0.0])
     return dict(zip(output_names(chain.n), values))
 
 
@@ -532,7 +575,11 @@ class PlantModel:
             consts = plant_constants(params)
         else:
             consts = {"chain": self.constants.vector(g), "plant": _plant_constants(params),
-                      "rotor": self.rotors.constants()}
+                      "rotor": self.rotors.constants(),
+                      "aero": [float(get_param(params, k)) for k in AERO_CONSTANTS]}
+        # Aerodynamics on: the step kernels that take them (off: the ones without, bit for bit
+        # the plant without aerodynamics).
+        self.aero_on = aero_active(consts["aero"])
         self.kernel_origin, self.kernel_note = "traced", ""
         lib = None
         if kernels is not None:
@@ -548,15 +595,17 @@ class PlantModel:
         self._step_free, self._step_force, self._outputs = bound
         self._fast = None
         self.dyn = dynamics
-        self._cp, self._rc = consts["plant"], consts["rotor"]
+        self._cp, self._rc, self._ac = consts["plant"], consts["rotor"], consts["aero"]
         self._tails = {}  # dt -> (sub-steps, [h, decay(h/2), decay(h), lagged]) of step
         self.reset()
 
     def _bind(self, lib, consts):
-        if lib.sources["outputs"].inputs != (("s", self.layout.size + 4),):
+        if lib.sources["outputs"].inputs != (("s", self.layout.size + 4), ("w", 3)):
             raise codegen.StructureError(f"the kernels are for another number of joints "
                                          f"than {self.chain.n}")
-        return tuple(lib.bind(k, **consts) for k in ("step_free", "step_force", "outputs"))
+        steps = ("step_free_aero", "step_force_aero") if self.aero_on else ("step_free", "step_force")
+        return tuple(lib.bind(k, **{a: consts[a] for a, _ in lib.sources[k].constants})
+                     for k in steps + ("outputs",))
 
     @property
     def fast(self) -> FastDynamics:
@@ -569,12 +618,13 @@ class PlantModel:
     def reset(self) -> None:
         """Set the initial state from ``params.init`` (hover thrust in the motors)."""
         self.x, self.thrust = initial_state(self.params, self.chain)
+        self.wind = [0.0, 0.0, 0.0]  # held over the last step (the aerodynamic outputs read it)
         self.t = 0.0
         self._check_state(self.x, self.t)
 
     def get_state(self) -> dict:
         """Everything needed to repeat the future bit for bit (JSON-serialisable)."""
-        return {"x": list(self.x), "thrust": list(self.thrust), "t": self.t}
+        return {"x": list(self.x), "thrust": list(self.thrust), "t": self.t, "wind": list(self.wind)}
 
     def set_state(self, state: dict) -> None:
         x, thrust = [float(v) for v in state["x"]], [float(v) for v in state["thrust"]]
@@ -584,6 +634,7 @@ class PlantModel:
                 f"{self.layout.size} and 4"
             )
         self.x, self.thrust, self.t = x, thrust, float(state["t"])
+        self.wind = [float(v) for v in state.get("wind", (0.0, 0.0, 0.0))]
 
     # ------------------------------------------------------------------ dynamics
     def derivative(self, x, wrench, tau_joint, wind, f_ext):
@@ -624,8 +675,8 @@ class PlantModel:
         if self.dyn is None:
             run = self._step_force if (c[7 + n] or c[8 + n] or c[9 + n]) else self._step_free
         else:
-            def run(s, c, accel=self.dyn.accel):
-                return plant_substep(accel, self._cp, self._rc, self.layout, s, c)
+            def run(s, c, accel=self.dyn.accel, ac=self._ac if self.aero_on else None):
+                return plant_substep(accel, self._cp, self._rc, self.layout, s, c, ac)
         s = self.x + self.thrust
         for k in range(nsub):
             r = run(s, c)
@@ -635,6 +686,7 @@ class PlantModel:
                 self._check_state(r[:size], self.t + (k + 1) * rest[0])  # raises (or a false alarm)
             s = r[:size + 4]
         self.x, self.thrust = s[:size], s[size:]
+        self.wind = c[4 + n:7 + n]
         self.t = self.t + dt
 
     def step_tail(self, dt: float) -> tuple[int, list]:
@@ -672,8 +724,8 @@ class PlantModel:
     def output_vector(self) -> list[float]:
         """The outputs at the current state, in the order of :attr:`output_names` (for n = 2
         the plant FMU's outputs, ``fmi_support.plant_spec().names("output")``)."""
-        return self._outputs(self.x + self.thrust)
+        return self._outputs(self.x + self.thrust, self.wind)
 
     def outputs(self) -> dict[str, float]:
         """Output values by name at the current state (docs/model.md, "FMU interfaces": UAVARMPlant)."""
-        return dict(zip(self.output_names, self._outputs(self.x + self.thrust)))
+        return dict(zip(self.output_names, self._outputs(self.x + self.thrust, self.wind)))

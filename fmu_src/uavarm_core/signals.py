@@ -56,6 +56,10 @@ PLANT_OUTPUT_SIGNALS = (
     + _xyz("ee.euler_rate", "rad/s", "end-effector ZYX Euler angle rate", EULER)
     + [(f"rotor.f{i}", "N", f"thrust applied by rotor {i}") for i in range(1, 5)]
     + [("energy", "J", "kinetic plus potential energy (potential zero at z = 0)")]
+    # Rotor aerodynamics (docs/model.md, "Rotor aerodynamics"), with the wind of the last step.
+    + _xyz("air.F", "N", "force of the rotors and the air on the body, in B")
+    + _xyz("air.M", "N.m", "moment of the rotors and the air on the body, in B about its CoM")
+    + [(f"ground.factor.{i}", "1", f"ground-effect thrust factor of rotor {i}") for i in range(1, 5)]
 )
 
 REF_SIGNALS = (

@@ -176,10 +176,13 @@ class Opened:
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzip,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName="bench")
 
-    def initialize(self) -> float:
-        """Instantiate to the end of exitInitializationMode; returns the time it took (s)."""
+    def initialize(self, params=None) -> float:
+        """Instantiate to the end of exitInitializationMode, with the Real parameters ``params``
+        ({name: value}) set; returns the time it took (s)."""
         t0 = CLOCK()
         self.fmu.instantiate()
+        if params:
+            self.fmu.setReal([self.vr[k] for k in params], list(params.values()))
         self.fmu.setupExperiment(startTime=0.0)
         self.fmu.enterInitializationMode()
         self.fmu.exitInitializationMode()
@@ -226,6 +229,29 @@ def bench_plant(dist: Path, table: Table) -> None:
     # The FMI read alone: the outputs of a communication point are computed once, then served.
     table.add(f"plant `fmi2GetReal` of all {n_o} outputs, once computed",
               best_us(lambda: fmu.fmi2GetReal(c, o_vr, n_o, o_val), repeat=5))
+    plant.close()
+    bench_plant_aero(dist, table)
+
+
+def bench_plant_aero(dist: Path, table: Table) -> None:
+    """The plant's 1 ms ``fmi2DoStep`` with the rotor aerodynamics of ``uavarm run --aero on``
+    (issue 21: at most 1.3 times the step without them)."""
+    from uavarm.cosim.cli import aero_sets
+
+    preset = {k.split("=")[0][len("plant."):]: float(k.split("=")[1]) for k in aero_sets()}
+    plant = Opened(dist / "UAVARMPlant.fmu")
+    plant.initialize(preset)
+    fmu, c = plant.fmu, plant.fmu.component
+    u_vr, n_u, u_val = plant.arrays(U_NAMES)
+    u_val[0] = PlantModel(PlantParams()).chain.total_mass * 9.81
+    fmu.fmi2SetReal(c, u_vr, n_u, u_val)
+    t = [0.0]
+
+    def step():
+        fmu.fmi2DoStep(c, t[0], 1e-3, 1)
+        t[0] += 1e-3
+
+    table.add("plant 1 ms `doStep`, `--aero on`", best_us(step, repeat=5))
     plant.close()
 
 

@@ -260,8 +260,12 @@ def _plant(spec, guid, build_id) -> tuple[str, str]:
     out_names = plant.output_names(n)
     layout = {name: (start, k) for name, start, k in setup.layout}
     consts = [a for a, _ in by_name["step_free"].constants]
-    if consts != list(plant.SETUP_VECTORS):
+    if consts != list(plant.SETUP_VECTORS[:3]):
         raise ValueError(f"the step kernels take {consts}, plant_setup gives {plant.SETUP_VECTORS}")
+    # The aerodynamic step kernels and the outputs take the aero vector too (plant.plant_kernels).
+    for name in ("step_free_aero", "step_force_aero", "outputs"):
+        if [a for a, _ in by_name[name].constants] != list(plant.SETUP_VECTORS):
+            raise ValueError(f"{name} takes {by_name[name].constants}, plant_setup gives {plant.SETUP_VECTORS}")
     kernels = list(step) + list(setup.kernels)
     protos, defs = _kernel_block(kernels)
     header = [_common_header(spec, guid, build_id, envelope),
@@ -271,6 +275,7 @@ def _plant(spec, guid, build_id) -> tuple[str, str]:
               f"#define N_STEP_INPUTS {len(step_inputs)} /* c[0:N_STEP_INPUTS]: u, wind, F_ext */",
               f"#define N_C {by_name['step_free'].inputs[1][1]} /* c: the inputs, then plant_tail's 4 */",
               f"#define FORCE_AT {step_inputs.index('F_ext.x')} /* c[FORCE_AT..+2]: the tool force */",
+              f"#define WIND_AT {step_inputs.index('wind.x')} /* c[WIND_AT..+2]: the wind (held for the outputs) */",
               f"#define N_RESULT {by_name['step_free'].n_out} /* s after the sub-step, then the envelope */",
               f"#define N_PARAMS {len(params)}",
               f"#define N_SETUP {setup.kernels[0].n_out}",

@@ -236,9 +236,23 @@ def time_lines(times) -> list[str]:
     return lines
 
 
+def aero_sets() -> list[str]:
+    """The ``--aero on`` preset as ``--set`` overrides of the plant (``uavarm_core.aero.preset``
+    for the default vehicle: RotorPy's Hummingbird scaled by the rule of docs/model.md,
+    "Rotor aerodynamics")."""
+    from uavarm.core.aero import preset
+    from uavarm.core.chain import arm_chain
+    from uavarm.core.params import PlantParams
+
+    p = PlantParams()
+    values = preset(float(arm_chain(p).total_mass), float(p.rotor.L))
+    return [f"plant.{k}={v!r}" for k, v in values.items()]
+
+
 def cmd_run(args) -> int:
+    sets = (aero_sets() if args.aero == "on" else []) + list(args.set or ())
     result, metrics, folder = run_scenario(
-        args.scenario, mode=args.mode, t_end=args.t_end, step=args.step, sets=args.set or (),
+        args.scenario, mode=args.mode, t_end=args.t_end, step=args.step, sets=sets,
         out=args.out, dist=fmu_folder(args.dist, args.fmus), plots=not args.no_plots, gif=args.gif,
         algorithm=args.algorithm)
     print(summary(args.scenario, args.mode, result, metrics, folder))
@@ -330,6 +344,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--step", type=float, default=None, help="communication step [s] (default 0.001)")
     r.add_argument("--set", action="append", metavar="FMU.PARAM=VALUE",
                    help="parameter override, e.g. plant.payload.m=0.1 (repeatable)")
+    r.add_argument("--aero", choices=["on", "off"], default="off",
+                   help="rotor aerodynamics in the plant: 'on' sets the preset of docs/model.md, "
+                        "\"Rotor aerodynamics\" (before any --set); default off")
     r.add_argument("--out", default=str(DEFAULT_OUT), help="results folder (default: %(default)s of the current folder)")
     r.add_argument("--algorithm", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
     fmus_help = ("the FMUs to run: 'native' for the native FMUs in the native folder of --dist, 'fmi3' for the "

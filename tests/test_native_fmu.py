@@ -124,7 +124,12 @@ def test_closed_loop_of_the_native_fmus_equals_the_pythonfmu_ones_bit_for_bit(bo
     ["plant.payload.m=0.2", "controller.payload.m=0.2"],  # zero by default: not folded
     ["plant.rotor.tau_m=0.02", "plant.drag.lin.x=0.0", "plant.solver.h_max=0.0004"],
     ["plant.arm.c1=0.0", "controller.arm.c1=0.0", "controller.coord.pos_kp=30.0"],
-], ids=["payload", "motor-lag-no-drag-substeps", "com-at-joint"])
+    # Rotor aerodynamics (issue 21): the preset, flapping, a steady wind: the *_aero kernels.
+    ["plant.rotor.k_eta=1.9495e-05", "plant.aero.k_d=0.0004165", "plant.aero.k_z=0.000812",
+     "plant.aero.k_h=0.011865", "plant.aero.k_flap=0.0002", "plant.aero.c_D.x=0.008",
+     "plant.aero.c_D.y=0.008", "plant.aero.c_D.z=0.016", "plant.rotor.radius=0.5",
+     "reference.wind.steady.y=3.0"],
+], ids=["payload", "motor-lag-no-drag-substeps", "com-at-joint", "aero"])
 def test_closed_loop_with_other_parameters_equals_the_pythonfmu_one_bit_for_bit(both_kinds, overrides):
     """Every parameter is settable natively: the kernels' folded zeros are structural (no
     parameter reaches them, ``plant.setup_sources().folded``), the rest are run-time constants."""

@@ -23,7 +23,17 @@ typedef struct {
     double tail_dt;       /* the step of tail[] (PlantModel.step_tail's cache) */
     int tail_n;           /* its sub-steps */
     double tail[4];       /* plant_tail: h, decay(h/2), decay(h), lagged */
+    int aero;             /* a nonzero aerodynamic constant: the step kernels *_aero run */
+    double wind[3];       /* the wind held over the last step (the aerodynamic outputs read it) */
 } Plant;
+
+/* plant.aero_active: any nonzero constant of the aero vector. */
+static int aero_active(const double *k) {
+    for (int i = 0; i < SETUP_AERO_N; i++)
+        if (k[SETUP_AERO_AT + i] != 0.0)
+            return 1;
+    return 0;
+}
 
 static void param_vector(const ModelInstance *inst, double *p) {
     for (int i = 0; i < N_PARAMS; i++)
@@ -98,6 +108,8 @@ static int build(ModelInstance *inst, Plant *m) {
             return 0;
         }
     }
+    m->aero = aero_active(m->k);
+    m->wind[0] = m->wind[1] = m->wind[2] = 0.0;
     uavarm_k_plant_initial(p, m->s);
     m->t = 0.0; /* PlantModel.reset checks the initial state at t = 0 */
     if (check_state(m->s, m->t, m->why, sizeof(m->why))) {
@@ -156,7 +168,8 @@ fmi2Status model_outputs(ModelInstance *inst) {
         return fmi2Error;
     }
     double y[K_OUTPUTS_N_OUT];
-    uavarm_k_outputs(m->s, m->k + SETUP_CHAIN_AT, m->k + SETUP_PLANT_AT, m->k + SETUP_ROTOR_AT, y);
+    uavarm_k_outputs(m->s, m->wind, m->k + SETUP_CHAIN_AT, m->k + SETUP_PLANT_AT, m->k + SETUP_ROTOR_AT,
+                     m->k + SETUP_AERO_AT, y);
     for (int i = 0; i < N_OUTPUTS; i++)
         inst->real[OUTPUT_VRS[i]] = y[OUTPUT_AT[i]];
     return fmi2OK;
@@ -191,10 +204,15 @@ fmi2Status model_do_step(ModelInstance *inst, double t, double dt) {
         c[N_STEP_INPUTS + i] = m->tail[i];
     const int force = c[FORCE_AT] != 0.0 || c[FORCE_AT + 1] != 0.0 || c[FORCE_AT + 2] != 0.0;
     const double *chain = m->k + SETUP_CHAIN_AT, *plant = m->k + SETUP_PLANT_AT, *rotor = m->k + SETUP_ROTOR_AT;
+    const double *aero = m->k + SETUP_AERO_AT;
     double s[N_S], r[N_RESULT];
     memcpy(s, m->s, sizeof(s));
     for (int k = 0; k < m->tail_n; k++) {
-        if (force)
+        if (m->aero && force)
+            uavarm_k_step_force_aero(s, c, chain, plant, rotor, aero, r);
+        else if (m->aero)
+            uavarm_k_step_free_aero(s, c, chain, plant, rotor, aero, r);
+        else if (force)
             uavarm_k_step_force(s, c, chain, plant, rotor, r);
         else
             uavarm_k_step_free(s, c, chain, plant, rotor, r);
@@ -210,6 +228,7 @@ fmi2Status model_do_step(ModelInstance *inst, double t, double dt) {
         memcpy(s, r, sizeof(s));
     }
     memcpy(m->s, s, sizeof(s));
+    memcpy(m->wind, c + WIND_AT, sizeof(m->wind));
     m->t = m->t + dt;
     return fmi2OK;
 }
@@ -218,7 +237,8 @@ void model_reset(ModelInstance *inst) {
     memset(inst->model, 0, sizeof(Plant));
 }
 
-/* The model's part of an FMU state: whether it is built, why not, its constants, state, time. */
+/* The model's part of an FMU state: whether it is built, why not, its constants, state, time,
+ * the wind held over the last step. */
 size_t model_save(const ModelInstance *inst, unsigned char *buf, size_t cap) {
     const Plant *m = inst->model;
     ByteWriter w = {buf, cap, 0};
@@ -229,6 +249,8 @@ size_t model_save(const ModelInstance *inst, unsigned char *buf, size_t cap) {
     for (int i = 0; i < N_S; i++)
         bw_f64(&w, m->s[i]);
     bw_f64(&w, m->t);
+    for (int i = 0; i < 3; i++)
+        bw_f64(&w, m->wind[i]);
     return w.len;
 }
 
@@ -247,6 +269,9 @@ int model_load(ModelInstance *inst, const unsigned char *buf, size_t len, void *
     for (int i = 0; i < N_S; i++)
         m->s[i] = br_f64(&r);
     m->t = br_f64(&r);
+    for (int i = 0; i < 3; i++)
+        m->wind[i] = br_f64(&r);
+    m->aero = aero_active(m->k);
     if (r.bad || r.pos != len) {
         snprintf(why, why_size, "%zu bytes of plant state, expected %zu", len, model_save(inst, NULL, 0));
         inst_free(inst, m);

@@ -78,6 +78,18 @@ def validate_plant_params(p: PlantParams) -> None:
     validate_model_params(p)
     if not 0.0 < p.solver.h_max <= H_MAX_LIMIT:
         raise ParameterError(f"solver.h_max = {p.solver.h_max!r}: must be in (0, {H_MAX_LIMIT}] s")
+    # The rotor aerodynamics (issue 21), written the plain way.
+    values = {"rotor.k_eta": p.rotor.k_eta, "rotor.radius": p.rotor.radius, "aero.k_d": p.aero.k_d,
+              "aero.k_z": p.aero.k_z, "aero.k_h": p.aero.k_h, "aero.k_flap": p.aero.k_flap,
+              "aero.c_D.x": p.aero.c_D.x, "aero.c_D.y": p.aero.c_D.y, "aero.c_D.z": p.aero.c_D.z}
+    for name, v in values.items():
+        if not v >= 0.0:
+            raise ParameterError(f"{name} = {v!r}: must be non-negative")
+    a = p.aero
+    if not p.rotor.k_eta > 0.0 and (a.k_d or a.k_z or a.k_flap):
+        raise ParameterError(f"rotor.k_eta = {p.rotor.k_eta!r}: aero.k_d, aero.k_z and aero.k_flap ({a.k_d!r}, "
+                             f"{a.k_z!r}, {a.k_flap!r}) act through the rotor speed sqrt(f / rotor.k_eta); "
+                             f"set rotor.k_eta > 0")
 
 
 def validate_paper_gains(g) -> None:

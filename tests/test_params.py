@@ -62,7 +62,15 @@ MODEL_MD_TABLE = {
     "init.dq2": (0.0, "rad/s"),
 }
 
-MODEL_ONLY = {n for n in MODEL_MD_TABLE if not n.startswith(("solver.", "init."))}
+# The rotor aerodynamics (docs/model.md, "Rotor aerodynamics"): the plant's alone, all zero.
+MODEL_MD_TABLE.update({
+    "rotor.k_eta": (0.0, "N.s2/rad2"), "rotor.radius": (0.0, "m"), "aero.k_d": (0.0, "kg/rad"),
+    "aero.k_z": (0.0, "kg/rad"), "aero.k_h": (0.0, "kg/m"), "aero.k_flap": (0.0, "kg.m/rad"),
+    "aero.c_D.x": (0.0, "N.s2/m2"), "aero.c_D.y": (0.0, "N.s2/m2"), "aero.c_D.z": (0.0, "N.s2/m2"),
+    "aero.ground.z": (0.0, "m"),
+})
+PLANT_ONLY = ("solver.", "init.", "aero.", "rotor.k_eta", "rotor.radius")
+MODEL_ONLY = {n for n in MODEL_MD_TABLE if not n.startswith(PLANT_ONLY)}
 
 
 def _plant(**changes) -> PlantParams:

@@ -92,8 +92,9 @@ def test_plant_setup_reads_the_plant_fmu_parameters_in_value_reference_order(pla
     assert s.params == fmi_support.plant_spec().names("parameter")
     assert all(v.kind == "Real" for v in fmi_support.plant_spec().variables if v.causality == "parameter")
     # plant: the drag (6), per joint friction, torque limit, rate, lower and upper limit (5 x 2)
-    assert s.layout == (("chain", 0, 86), ("plant", 86, 16), ("rotor", 102, 33))
-    assert [k.inputs for k in s.kernels] == [(("p", 48),), (("p", 48),), (("p", 48), ("h", 1))]
+    # aero: the aerodynamics' constants (aero.AERO_CONSTANTS)
+    assert s.layout == (("chain", 0, 86), ("plant", 86, 16), ("rotor", 102, 33), ("aero", 135, 10))
+    assert [k.inputs for k in s.kernels] == [(("p", 58),), (("p", 58),), (("p", 58), ("h", 1))]
     assert all(k.constants == () for k in s.kernels)
 
 
@@ -107,7 +108,7 @@ def test_plant_setup_c_equals_the_float_python_bit_for_bit(plant_setup):
         p = PlantParams() if i == 0 else random_plant_params(rng)
         pv = param_vector(p)
         c = P.plant_constants(p)
-        assert bits(setup(pv)) == bits(c["chain"] + c["plant"] + c["rotor"])
+        assert bits(setup(pv)) == bits(c["chain"] + c["plant"] + c["rotor"] + c["aero"])
         model = P.PlantModel(p, kernels=P.plant_library(ChainConstants(arm_chain(p)), p.g, c["plant"], c["rotor"]))
         x, th = P.initial_state(p, model.chain)
         assert bits(initial(pv)) == bits(x + th)
@@ -336,7 +337,7 @@ def test_unfolded_kernels_compute_the_folded_floats_and_serve_any_structure():
     model = P.PlantModel(p)
     s = model.x + model.thrust
     cin = [18.0, 0.01, -0.02, 0.005, 0.1, -0.05, 1.0, 0.5, 0.0, 0.0, 0.0, 0.0] + model.step_tail(1e-3)[1]
-    for name, args in (("step_free", (s, cin)), ("outputs", (s,))):
+    for name, args in (("step_free", (s, cin)), ("outputs", (s, [1.0, -0.5, 0.2]))):
         assert lf.bind(name, **c)(*args) == lu.bind(name, **c)(*args)
     moved = dict(c, chain=list(c["chain"]))
     moved["chain"][P.setup_sources().folded[0].slot] = 1e-6

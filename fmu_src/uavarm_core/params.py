@@ -10,6 +10,8 @@ from dataclasses import dataclass, make_dataclass
 from functools import lru_cache
 from typing import NamedTuple
 
+from . import scalar
+from .aero import AeroParams
 from .arm import PAPER_ARM, Arm
 from .paramtools import (ParameterError, Rule, check_rules, finite_rules, group, iter_params, param,
                          rules_source, vector)
@@ -120,11 +122,22 @@ class ModelParams:
 
 
 @dataclass
+class PlantRotorParams(RotorParams):
+    """The plant's rotors: the model's, plus what the aerodynamics need (docs/model.md, "Rotor
+    aerodynamics"; the controller's model copy has no aerodynamics)."""
+
+    k_eta: float = param(0.0, "N.s2/rad2", "rotor thrust coefficient, f_i = k_eta Omega_i^2 (0 = no aerodynamics)")
+    radius: float = param(0.0, "m", "rotor radius, for the ground effect (0 = no ground effect)")
+
+
+@dataclass
 class PlantParams(ModelParams):
     """Everything the plant FMU exposes as parameters (docs/model.md, "Parameters")."""
 
+    rotor: PlantRotorParams = group(PlantRotorParams)
     solver: SolverParams = group(SolverParams)
     init: InitParams = group(InitParams)
+    aero: AeroParams = group(AeroParams)
 
 
 # Upper bound on the internal step: beyond this RK4 on this model stops being accurate.
@@ -178,12 +191,22 @@ def _model_rules(arm: Arm = PAPER_ARM) -> list:
     return rules
 
 
+# The aerodynamics' rules: coefficients non-negative, and a rotor speed to multiply them by.
+_AERO_RULES = [Rule((n,), lambda v: v >= 0.0, f"{n} = {{0}}: must be non-negative")
+               for n in ("rotor.k_eta", "rotor.radius", "aero.k_d", "aero.k_z", "aero.k_h", "aero.k_flap",
+                         "aero.c_D.x", "aero.c_D.y", "aero.c_D.z")] + [
+    Rule(("rotor.k_eta", "aero.k_d", "aero.k_z", "aero.k_flap"),
+         lambda k, d, z, fl: scalar.select(k > 0.0, 0.0, d + z + fl) <= 0.0,
+         "rotor.k_eta = {0}: aero.k_d, aero.k_z and aero.k_flap ({1}, {2}, {3}) act through the rotor speed "
+         "sqrt(f / rotor.k_eta); set rotor.k_eta > 0")]
+
+
 # The declarative rules (paramtools.Rule; format in paramtools' docstring), in the order they
 # are checked: every Real finite, then the model's own rules (then, for the plant, the solver's).
 MODEL_RULES = tuple(_model_rules())
 _H_MAX_RULE = Rule(("solver.h_max",), lambda h: (h > 0.0, h <= H_MAX_LIMIT),
                    f"solver.h_max = {{0}}: must be in (0, {H_MAX_LIMIT}] s")
-PLANT_RULES = tuple(finite_rules(PlantParams()) + list(MODEL_RULES) + [_H_MAX_RULE])
+PLANT_RULES = tuple(finite_rules(PlantParams()) + list(MODEL_RULES) + [_H_MAX_RULE] + _AERO_RULES)
 
 
 def plant_rules_source(arm: Arm = PAPER_ARM):
@@ -280,27 +303,24 @@ def model_classes(arm: Arm = PAPER_ARM) -> ModelClasses:
             ("m", float, param(float(arm.body_mass), "kg", f"UAV body mass (URDF link {arm.root})")),
             ("I", inertia, group(inertia))], namespace={"__doc__": BodyParams.__doc__}))
 
-    def model_fields():
+    def fields_of(base):  # base's fields in its order, with the arm's groups in place of the default's
+        own = {"arm": arm_cls, "body": body_cls, "init": init_cls}
         out = []
-        for f in dataclasses.fields(ModelParams):
-            if f.name == "arm":
-                out.append(("arm", arm_cls, group(arm_cls)))
-            elif f.name == "body":
-                out.append(("body", body_cls, group(body_cls)))
+        for f in dataclasses.fields(base):
+            if f.name in own:
+                out.append((f.name, own[f.name], group(own[f.name])))
             elif f.default_factory is not dataclasses.MISSING:
                 out.append((f.name, f.type, group(f.default_factory)))
             else:
                 out.append((f.name, f.type, dataclasses.field(default=f.default, metadata=f.metadata)))
         return out
 
-    model_cls = _register(make_dataclass(_classes_name(arm, "ModelParams"), model_fields(),
+    model_cls = _register(make_dataclass(_classes_name(arm, "ModelParams"), fields_of(ModelParams),
                                          namespace={"__doc__": ModelParams.__doc__}))
-    plant_cls = _register(make_dataclass(
-        _classes_name(arm, "PlantParams"),
-        model_fields() + [("solver", SolverParams, group(SolverParams)), ("init", init_cls, group(init_cls))],
-        namespace={"__doc__": PlantParams.__doc__}))
+    plant_cls = _register(make_dataclass(_classes_name(arm, "PlantParams"), fields_of(PlantParams),
+                                         namespace={"__doc__": PlantParams.__doc__}))
     model_rules = tuple(_model_rules(arm))
-    plant_rules = tuple(finite_rules(plant_cls()) + list(model_rules) + [_H_MAX_RULE])
+    plant_rules = tuple(finite_rules(plant_cls()) + list(model_rules) + [_H_MAX_RULE] + _AERO_RULES)
     return ModelClasses(arm, arm_cls, init_cls, model_cls, plant_cls, model_rules, plant_rules)
 
 

@@ -159,4 +159,7 @@ def preset(total_mass: float, rotor_L: float, ref: dict = HUMMINGBIRD) -> dict:
     return {"rotor.k_eta": ref["k_eta"] * W, "aero.k_d": ref["k_d"] * W, "aero.k_z": ref["k_z"] * W,
             "aero.k_h": ref["k_h"] * W, "aero.k_flap": ref["k_flap"] * W * S,
             "aero.c_D.x": ref["c_Dx"] * S * S, "aero.c_D.y": ref["c_Dy"] * S * S,
-            "aero.c_D.z": ref["c_Dz"] * S * S, "aero.ground.z": 0.0, "rotor.radius": ref["rotor_radius"] * S}
+            "aero.c_D.z": ref["c_Dz"] * S * S, "aero.ground.z": 0.0, "rotor.radius": ref["rotor_radius"] * S,
+            # The rotor drag and the parasitic drag replace the kit's lumped linear body drag,
+            # which stands for both: kept, it would count the translational drag twice.
+            "drag.lin.x": 0.0, "drag.lin.y": 0.0, "drag.lin.z": 0.0}

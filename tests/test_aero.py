@@ -208,3 +208,35 @@ def test_step_kernels_with_aerodynamics_are_the_float_code():
             m.step(0.004, u, (3.0, -1.0, 0.5), f_ext)
         assert fast.x == ref.x and fast.thrust == ref.thrust
     assert fast.output_vector() == ref.output_vector()
+
+
+@pytest.mark.parametrize("h", [0.15, 0.3, 1.0])
+def test_the_controller_hovering_near_the_ground_commands_less_thrust_by_the_factor(h):
+    """Closed loop: the coordinated controller, which does not model the ground, holds the EE
+    on the hover reference with the ground plane ``h`` below the rotors; its integral action
+    finds the thrust, and in steady state the rotors' thrust state is the weight divided by the
+    ground factor that the plant reports."""
+    from uavarm.core.closed_loop import LoopConfig, run_loop
+    from uavarm.core.reference import ReferenceGenerator, ReferenceParams
+
+    R = 0.1265  # the preset's rotor radius
+    rp = ReferenceParams()
+    rp.scenario = 0  # hover
+    p_E, _ = ReferenceGenerator(rp).initial_pose()
+    p0 = PlantParams()
+    reach = p0.arm.d0 + p0.arm.l1 + p0.arm.l2  # the body above the EE, arm hanging
+    ground = float(p_E[2]) + reach - h
+    res = run_loop(LoopConfig(scenario="hover", t_end=6.0,
+                              plant_set={"rotor.radius": R, "aero.ground.z": ground}))
+    assert res["error"] is None
+    t = res["time"]
+    late = t > 4.0
+    W = float(arm_chain(p0).total_mass) * p0.g
+    g = res["ground.factor.1"][late]
+    f = sum(res[f"rotor.f{i}"][late] for i in range(1, 5))
+    want = 1.0 / (1.0 - (R / (4.0 * max(h, 0.5 * R))) ** 2)
+    assert np.all(np.abs(g - want) < 1e-3 * want)
+    assert np.mean(f) == pytest.approx(W / np.mean(g), rel=2e-3)
+    dp = np.hypot(np.hypot(res["ee.p.x"] - res["ref.p"][:, 0], res["ee.p.y"] - res["ref.p"][:, 1]),
+                  res["ee.p.z"] - res["ref.p"][:, 2])
+    assert dp[late].max() < 1e-3

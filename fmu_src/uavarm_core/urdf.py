@@ -179,14 +179,19 @@ class _Reader:
         return (self._floats(o.get("xyz"), 3, f"{what} <origin xyz>", (0.0, 0.0, 0.0)),
                 self._floats(o.get("rpy"), 3, f"{what} <origin rpy>", (0.0, 0.0, 0.0)))
 
+    def _new_name(self, el: ET.Element, kind: str, seen: dict) -> str:
+        """The ``name`` of a ``<link>`` or ``<joint>``, refused when missing or seen before."""
+        name = el.get("name")
+        if not name:
+            self.fail(f"a <{kind}> has no name")
+        if name in seen:
+            self.fail(f"{kind} {name!r} is defined twice")
+        return name
+
     def _links(self, robot: ET.Element) -> dict:
         links: dict[str, _Inertial | None] = {}
         for el in robot.findall("link"):
-            name = el.get("name")
-            if not name:
-                self.fail("a <link> has no name")
-            if name in links:
-                self.fail(f"link {name!r} is defined twice")
+            name = self._new_name(el, "link", links)
             links[name] = self._inertial(el, name)
         if not links:
             self.fail("no <link>")
@@ -218,11 +223,7 @@ class _Reader:
     def _joints(self, robot: ET.Element, links: dict) -> dict:
         joints: dict[str, _Joint] = {}
         for el in robot.findall("joint"):
-            name = el.get("name")
-            if not name:
-                self.fail("a <joint> has no name")
-            if name in joints:
-                self.fail(f"joint {name!r} is defined twice")
+            name = self._new_name(el, "joint", joints)
             jtype = el.get("type")
             what = f"joint {name!r}"
             if jtype in _REFUSED:

@@ -2,7 +2,10 @@
 other than the roll-tilt wrist"), in closed loop on the core's plant.
 
 Two chains built here as :class:`chain.Chain`: roll-pitch-pitch (3 joints) and
-yaw-roll-pitch-(0, 1, 1)/sqrt2 (4 joints), body 1.5 kg, arm 0.3 kg and about 0.4 m. The plant is
+yaw-roll-pitch-(0, 1, 1)/sqrt2 (4 joints), body 1.5 kg, arm 0.3 kg and about 0.4 m; and the
+shipped URDF examples ``arm3`` (roll, pitch, pitch) and ``arm4`` (yaw, shoulder about x, elbow
+about y, wrist about (0, 1, 1)/sqrt2), also run through :func:`closed_loop.run_loop` with
+their own parameter classes and the default posture gains. The plant is
 :class:`PlantModel` on that chain (the kit's RK4 step, rotors and drag), the controller the
 generated kernel of :func:`control_law.coordinated_step` at 1 kHz, the references the kit's
 ``hover``, ``circle`` and ``wrist`` scenarios, measured as :func:`closed_loop.tracking_metrics`
@@ -18,7 +21,7 @@ import pytest
 
 from uavarm.core import control_law as law
 from uavarm.core.chain import EX, EY, EZ, Chain, Link, arm_chain
-from uavarm.core.closed_loop import _REF_AT, measurement_window, tracking_metrics
+from uavarm.core.closed_loop import _REF_AT, LoopConfig, measurement_window, run_loop, tracking_metrics
 from uavarm.core.controller import ControllerParams, gain_vector
 from uavarm.core.dynamics import tool_point
 from uavarm.core.fastdyn import ChainConstants, FastDynamics
@@ -26,6 +29,7 @@ from uavarm.core.params import PlantParams
 from uavarm.core.plant import PlantModel
 from uavarm.core.reference import RefSample, ReferenceGenerator, ReferenceParams, get_scenario
 from uavarm.core.rotation import euler_to_rot
+from uavarm.core.urdf import example, load_arm
 
 DT = 1e-3
 G = PlantParams().g
@@ -68,7 +72,17 @@ def yrpw_chain() -> tuple[Chain, list, list]:
     return chain, [-math.inf, -1.5, -1.8, -1.6], [math.inf, 1.5, 1.8, 1.6]
 
 
-ARMS = {"rpp": rpp_chain, "yrpw": yrpw_chain}
+def urdf_chain(name) -> tuple[Chain, list, list]:
+    """A shipped URDF example arm on the kit's default body, with its joint limits."""
+    arm = load_arm(example(name))
+    chain = arm.chain(1.5, (0.015, 0.015, 0.028), 0.0)
+    return chain, [j.lower for j in arm.joints], [j.upper for j in arm.joints]
+
+
+ARMS = {"rpp": rpp_chain, "yrpw": yrpw_chain,
+        "arm3": lambda: urdf_chain("arm3"), "arm4": lambda: urdf_chain("arm4")}
+# The chains built in this file (the URDF examples run their own loops, run_urdf).
+BUILT = ("rpp", "yrpw")
 
 
 def arm_gains(n, lower, upper, posture=POSTURE, friction=None):
@@ -139,11 +153,11 @@ def _circle_and_wrist(arm, posture=POSTURE, lower=None, upper=None):
 @pytest.fixture(scope="module")
 def loops():
     """circle and wrist for each arm at the default posture gains (shared by the tests)."""
-    return {arm: _circle_and_wrist(arm) for arm in ARMS}
+    return {arm: _circle_and_wrist(arm) for arm in BUILT}
 
 
 @pytest.mark.long  # closed loops of 20 s: the long profile (README, "Tests")
-@pytest.mark.parametrize("arm", sorted(ARMS))
+@pytest.mark.parametrize("arm", BUILT)
 def test_circle_and_wrist_track_as_the_two_joint_arm_does(loops, arm):
     runs, lo, hi = loops[arm]
     mc, qc, _, _ = runs["circle"]
@@ -161,7 +175,7 @@ def test_circle_and_wrist_track_as_the_two_joint_arm_does(loops, arm):
     assert mc["thrust_sat_frac"] == 0.0 and mw["thrust_sat_frac"] == 0.0
 
 
-@pytest.mark.parametrize("arm", sorted(ARMS))
+@pytest.mark.parametrize("arm", BUILT)
 def test_hover_holds_the_ee(arm):
     chain, lo, hi = ARMS[arm]()
     m, q, _, _ = run(chain, "hover", arm_gains(chain.n, lo, hi), t_end=2.0, t_from=0.0)
@@ -169,18 +183,56 @@ def test_hover_holds_the_ee(arm):
     assert np.max(np.abs(q)) <= 1e-6
 
 
-@pytest.mark.xfail(strict=True, reason="known defect: once a joint-limit zone shapes the nominal "
-                   "posture the closed loop diverges (docs/controller.md, 'Arms other than the "
-                   "roll-tilt wrist', what is left open)")
+@pytest.mark.long  # a closed loop of 19 s: the long profile (README, "Tests")
 def test_a_tight_joint_limit_moves_the_posture_away_from_it():
-    """pitch2 limited to +-0.25 rad: the wrist's 30 deg pitch should be shared so that it
-    stays outside the margin (it would take half, 0.26 rad, without the limit)."""
+    """pitch2 limited to +-0.25 rad: the wrist's 30 deg pitch is shared so that it stays
+    inside half its margin (it would take half, 0.26 rad, without the limit), and the loop
+    tracks as without the limit (it diverged while the zone's cost bent the nominal posture
+    within milliseconds, docs/controller.md)."""
     chain, lo, hi = rpp_chain()
     lo, hi = lo[:2] + [-0.25], hi[:2] + [0.25]
     m, q, _, _ = run(chain, "wrist", arm_gains(chain.n, lo, hi))
+    print(f"tight limit: wrist pos rmse {m['pos_rmse'] * 1e3:.3f} mm (max {m['pos_max'] * 1e3:.3f}), "
+          f"|q3| max {np.max(np.abs(q[2])):.3f} rad, q2 max {np.max(q[1]):.3f} rad")
     assert m["pos_rmse"] <= 3e-3 and m["att_rmse"] <= math.radians(0.1)
     assert np.max(np.abs(q[2])) <= 0.25 - 0.05
     assert np.max(np.abs(q[1])) >= 0.30  # pitch1 takes the rest
+
+
+def _tight_posture(lower=None, upper=None):
+    chain, lo, hi = rpp_chain()
+    lo = lower or lo[:2] + [-0.25]
+    hi = upper or hi[:2] + [0.25]
+    post = {"kp": 100.0, "kd": 20.0, "margin": 0.1, "q_neutral": [0.0] * 3, "q_lower": lo, "q_upper": hi}
+    return ChainConstants(chain), post
+
+
+def test_the_nominal_posture_bends_smoothly_into_a_limit_zone():
+    """The law's nominal posture (pass 0: from the neutral posture) as the EE reference pitches
+    through the zone of a joint limited to +-0.25 rad (margin 0.1): its second and fourth
+    differences stay small (the predicted offset is differentiated four times on its way to
+    the CoM loop; the earlier cubic zone had d2q/dtheta2 jump by about 250 where it engaged),
+    and the joint stays inside half its margin."""
+    K, post = _tight_posture()
+    h = 0.002
+    theta = np.arange(0.1, 0.56, h)
+    Q = []
+    for th in theta:
+        R_d = [float(x) for x in euler_to_rot(np.array([0.5, th, 0.3])).ravel()]
+        Q.append(law.nominal_posture(K, R_d, [0.0, 0.0, 1.0], R_d, [0.0] * 3, post)[1])
+    Q = np.array(Q)
+    assert np.max(np.abs(np.diff(Q, 2, axis=0))) / h ** 2 <= 3.0
+    assert np.max(np.abs(np.diff(Q, 4, axis=0))) / h ** 4 <= 200.0
+    assert Q[-1, 2] <= 0.25 - 0.05 and Q[-1, 1] >= 0.4
+
+
+def test_the_neutral_posture_is_the_posture_cost_minimum():
+    """With limits asymmetric about the neutral posture the smooth zones still leave the
+    neutral posture as the nominal one for an EE at the neutral attitude (their gradient at
+    the neutral posture is taken off), so hover starts at rest."""
+    K, post = _tight_posture([-0.3, -1.0, -0.25], [1.5, 0.4, 0.25])
+    R_d = [float(x) for x in euler_to_rot(np.array([0.0, 0.0, 0.3])).ravel()]
+    assert law.nominal_posture(K, R_d, [0.0, 0.0, 1.0], R_d, [0.0] * 3, post)[1] == [0.0, 0.0, 0.0]
 
 
 def _state(chain, rng):
@@ -296,3 +348,60 @@ def test_an_infinite_joint_limit_gives_finite_torques():
         assert all(math.isfinite(v) for v in out)
         ref_out = law.coordinated_step(K, G, meas + ref + [0.0] * S + g)
         assert np.allclose(out[:4 + n], ref_out[:4 + n], rtol=1e-9, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------
+# The shipped URDF arms in the core closed loop (closed_loop.run_loop with the arm's own
+# parameter classes and the default posture gains, controller.PostureGains).
+# ---------------------------------------------------------------------------------------------
+
+def run_urdf(name, scenario, t_end=None):
+    """``run_loop`` for a shipped example arm: the metrics over the scenario's window, the
+    joint angles and rates, the arm and the run's error (None when it finished)."""
+    arm = load_arm(example(name))
+    res = run_loop(LoopConfig(scenario=scenario, arm=arm, t_end=t_end))
+    t0, t1 = measurement_window(scenario, res["time"][-1] if t_end is None else t_end)
+    m = tracking_metrics(res, t0 if scenario != "hover" else 0.0, t1)
+    q = np.array([res[f"q{i + 1}"] for i in range(arm.n)])
+    dq = np.array([res[f"dq{i + 1}"] for i in range(arm.n)])
+    print(f"{name} {scenario}: pos rmse {m['pos_rmse'] * 1e3:.3f} mm, max {m['pos_max'] * 1e3:.3f} mm, "
+          f"att rmse {math.degrees(m['att_rmse']):.2e} deg, peak joint rates "
+          f"{np.round(np.max(np.abs(dq), axis=1), 2).tolist()} rad/s, error {res['error']}")
+    return m, q, dq, arm, res["error"]
+
+
+def test_the_urdf_arms_hover_at_rest():
+    m, q, dq, _, error = run_urdf("arm3", "hover", t_end=1.0)
+    assert error is None and m["pos_max"] <= 1e-6 and np.max(np.abs(q)) <= 1e-6
+
+
+_ARM4_WRIST = pytest.mark.xfail(strict=True, reason="open: arm4's wrist scenario tracks to about "
+                                "4 mm RMSE, not 3 (docs/controller.md, 'Arms other than the "
+                                "roll-tilt wrist', open)")
+
+
+@pytest.mark.long  # closed loops of 20 s: the long profile (README, "Tests")
+@pytest.mark.parametrize("name, scenario, bound", [
+    ("arm3", "circle", 0.5e-3), ("arm3", "wrist", 3e-3), ("arm4", "circle", 0.5e-3),
+    pytest.param("arm4", "wrist", 3e-3, marks=_ARM4_WRIST)])
+def test_the_urdf_arms_track_circle_and_wrist(name, scenario, bound):
+    """Issue 17: circle <= 0.5 mm and wrist <= 3 mm EE position RMSE, the joints inside their
+    limits and their rates inside the URDF's velocity limits (the plant refuses a step
+    beyond them) throughout."""
+    m, q, dq, arm, error = run_urdf(name, scenario)
+    assert error is None
+    assert m["pos_rmse"] <= bound and m["att_rmse"] <= math.radians(0.1)
+    lo = np.array([j.lower for j in arm.joints])
+    hi = np.array([j.upper for j in arm.joints])
+    assert np.all(q.min(axis=1) >= lo) and np.all(q.max(axis=1) <= hi)
+    assert np.all(np.max(np.abs(dq), axis=1) <= np.array([j.velocity for j in arm.joints]))
+
+
+@pytest.mark.long  # closed loops of 10 s: the long profile (README, "Tests")
+@pytest.mark.xfail(strict=True, reason="open: a 0.5 m step in 1 s drives the URDF arms' joints past "
+                   "their 8 rad/s velocity limit within about a second (docs/controller.md, 'Arms "
+                   "other than the roll-tilt wrist', open)")
+@pytest.mark.parametrize("name", ["arm3", "arm4"])
+def test_the_urdf_arms_take_the_step(name):
+    m, q, dq, arm, error = run_urdf(name, "step")
+    assert error is None and m["pos_rmse"] <= 5e-3

@@ -117,19 +117,27 @@ def arm_friction_gains(n: int) -> tuple:
 
 # The general coordinated path (arms other than the roll-tilt wrist, docs/controller.md).
 # Damped Gauss-Newton iterations of the nominal inverse kinematics (offset_nominal); the
-# warm start is the measurement (pass 0) or pass 0's answer (pass 1).
+# warm start is the neutral posture at the body rotation nearest R_d (pass 0) or pass 0's
+# answer (pass 1): both are functions of the reference alone, whether or not the iterations
+# have converged (a warm start from the measurement would feed the measured joints into the
+# predicted offset wherever they have not).
 IK_ITERATIONS = 4
 # Damping lambda^2 of the inverse kinematics' 3x3 solve [rad^2].
 IK_DAMPING = 1e-6
 # Largest change of (yaw, q) in one iteration [rad].
 IK_STEP_MAX = 0.5
-# Stiffness of the joint-limit zone relative to the neutral-posture spring: posture cost
-# 0.5 (q - q_neutral)^2 + LIMIT_STIFFNESS depth^3 / (3 margin), depth = how far q is inside
-# the margin next to a limit. Cubic, so that the cost's curvature is continuous where the zone
-# starts: a jump there puts a kink into the nominal posture (and the predicted offset) as the
-# reference moves into the zone, and the offset filter's second derivative turns that kink
-# into a kick of the CoM loop.
-LIMIT_STIFFNESS = 100.0
+# The joint-limit zone (limit_force): its cost's gradient is LIMIT_STIFFNESS d^2 / margin,
+# d the depth of q inside the margin next to a limit smoothed over LIMIT_SMOOTHING margin
+# (smooth_depth), so that the cost is smooth to every order. The predicted offset is
+# differentiated four times before it reaches the CoM loop (pass 0's filter gives its second
+# derivative, which tilts pass 1's thrust; pass 1's filter differentiates that twice more): a
+# zone whose curvature grows within a few hundredths of a radian (the earlier cubic zone, 100
+# times as stiff, or this one smoothed over less than the margin) bends the nominal posture
+# within a few milliseconds as the reference enters it, and that kick diverged the loop
+# (docs/controller.md). Stiffness 10 keeps a joint inside half its margin where the neutral
+# split would take it 0.1 rad past the margin's start.
+LIMIT_STIFFNESS = 10.0
+LIMIT_SMOOTHING = 1.0
 # Smallest joint-limit margin the posture cost divides by [rad].
 MARGIN_MIN = 1e-6
 # Damping of the rotational-acceleration solve, relative to the trace of A W^-1 A^T.
@@ -440,21 +448,40 @@ def body_kinematics(K: ChainConstants, q):
     return Rb, z
 
 
-def limit_depth(q, lower, upper, margin):
-    """How far ``q`` is inside the margin next to its upper and its lower limit (>= 0 each;
-    0 for an infinite limit: ``q - inf`` is ``-inf``, never NaN)."""
-    return fmax(q - (upper - margin), 0.0), fmax((lower + margin) - q, 0.0)
+def smooth_depth(x, eps):
+    """``max(x, 0)`` smoothed over ``eps`` (the hyperbola ``(x + sqrt(x^2 + eps^2)) / 2``, in a
+    form without cancellation for ``x < 0``) and its derivative ``d / r``; an infinite limit
+    (``x = -inf``, or ``-1e300`` in a kernel) gives 0 and 0, never NaN."""
+    r = sqrt(x * x + eps * eps)
+    pos = x > 0.0
+    d = select(pos, 0.5 * (x + r), (0.5 * eps * eps) / select(pos, 1.0, r - x))
+    return d, d / r
+
+
+def limit_force(q, lower, upper, margin):
+    """Gradient and curvature of one joint's limit-zone cost (docs/controller.md): the
+    gradient ``LIMIT_STIFFNESS (d_up^2 - d_low^2) / margin``, ``d`` the smoothed depth of ``q``
+    inside the margin next to each limit (:func:`smooth_depth`, width ``LIMIT_SMOOTHING
+    margin``). Smooth in ``q`` to every order, so that the nominal posture, and the predicted
+    offset with its filtered derivatives, are smooth in the reference as a zone engages."""
+    m = fmax(margin, MARGIN_MIN)
+    eps = LIMIT_SMOOTHING * m
+    du, su = smooth_depth(q - (upper - margin), eps)
+    dl, sl = smooth_depth((lower + margin) - q, eps)
+    k = LIMIT_STIFFNESS / m
+    return k * (du * du - dl * dl), (2.0 * k) * (du * su + dl * sl)
 
 
 def posture_step(q, post):
-    """Newton step of the posture cost (per joint ``0.5 (q - q_neutral)^2 + LIMIT_STIFFNESS
-    depth^3 / (3 margin)``) and its curvature, per joint: ``(step, curvature)`` lists."""
+    """Newton step of the posture cost (per joint ``0.5 (q - q_neutral)^2`` plus the limit
+    zone's, :func:`limit_force`) and its curvature, per joint: ``(step, curvature)`` lists."""
     step, curv = [], []
-    k = LIMIT_STIFFNESS / fmax(post["margin"], MARGIN_MIN)
     for i in range(len(q)):
-        over, under = limit_depth(q[i], post["q_lower"][i], post["q_upper"][i], post["margin"])
-        h = 1.0 + 2.0 * k * (over + under)
-        grad = (q[i] - post["q_neutral"][i]) + k * (over * over - under * under)
+        lo, hi, mg, q_n = post["q_lower"][i], post["q_upper"][i], post["margin"], post["q_neutral"][i]
+        gl, hl = limit_force(q[i], lo, hi, mg)
+        h = 1.0 + hl
+        # less the zone's gradient at the neutral posture, so that it is the cost's minimum
+        grad = (q[i] - q_n) + (gl - limit_force(q_n, lo, hi, mg)[0])
         step.append(-grad / h)
         curv.append(h)
     return step, curv
@@ -672,8 +699,8 @@ def coordinated_step(K: ChainConstants, g, values, general: bool | None = None):
     # acceleration that pass 0's filtered offset asks for. Pass 1 reads only pass 0's filter,
     # so no loop closes through the non-minimum-phase offset response.
     a_thrust = [ref["a"][0], ref["a"][1], ref["a"][2] + g]
-    if general:  # the nominal posture by iterations, warm-started from the measurement
-        d_0, R_B0, q_0 = offset_nominal_general(K, m_tot, R_d, a_thrust, R, m.q, post)
+    if general:  # the nominal posture by iterations, from the neutral posture (reference alone)
+        d_0, R_B0, q_0 = offset_nominal_general(K, m_tot, R_d, a_thrust, R_d, post["q_neutral"], post)
     else:
         d_0 = offset_nominal(K, m_tot, R_d, a_thrust)
     zero3 = [0.0, 0.0, 0.0]
@@ -795,20 +822,18 @@ def _rotational_accelerations_general(m: _Model, b_a, alpha_B, q_nom, post):
     ``y = [domega_z, ddq]`` solves the three EE rows ``A y = r``, ``A = [e_z | J_w]``, as
     ``y = y0 + W^-1 A^T (A W^-1 A^T)^-1 (r - A y0)``: the posture acceleration ``y0`` acts only
     in the null space of ``A`` (``A y = r`` whatever ``y0``). ``W`` is the metric of
-    :func:`nominal_posture` at the measured joints, so that the minimum-norm motion follows the
+    :func:`nominal_posture` at ``q_nom`` (not at the measured joints: the split of the EE rows
+    would then change with the measured joints inside a limit zone), so that the minimum-norm motion follows the
     posture-optimal solution as it moves (to first order); ``y0`` a PD towards ``q_nom`` (offset_nominal's posture) with the
     null-space velocity damped and a repulsion from the joint limits beyond ``q_nom``'s."""
     n, J, q, dq = m.n, m.J_w, m.q, m.dq
     kp, kd = post["kp"], post["kd"]
     cols = [[0.0, 0.0, 1.0]] + [[J[i], J[n + i], J[2 * n + i]] for i in range(n)]
-    w = [YAW_WEIGHT] + posture_step(q, post)[1]
+    w = [YAW_WEIGHT] + posture_step(q_nom, post)[1]
     y0 = [-(kd * m.xi[5])]
-    k_lim = LIMIT_STIFFNESS / fmax(post["margin"], MARGIN_MIN)
     for i in range(n):
         lo, hi, mg = post["q_lower"][i], post["q_upper"][i], post["margin"]
-        o, u = limit_depth(q[i], lo, hi, mg)
-        o_n, u_n = limit_depth(q_nom[i], lo, hi, mg)
-        rep = k_lim * ((o_n * o_n - u_n * u_n) - (o * o - u * u))
+        rep = limit_force(q_nom[i], lo, hi, mg)[0] - limit_force(q[i], lo, hi, mg)[0]
         y0.append(kp * ((q_nom[i] - q[i]) + rep) - kd * dq[i])
     r = [b_a[0] - alpha_B[0], b_a[1] - alpha_B[1], b_a[2]]
     for k in range(n + 1):

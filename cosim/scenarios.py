@@ -4,7 +4,9 @@ A scenario fixes the reference (the Reference FMU's ``scenario`` parameter), the
 the communication step and the initial state: the UAV starts at rest, level, with the arm
 hanging, placed so that the EE is at the reference's initial pose (docs/model.md, "Scenarios"). The
 initial pose is read from the Reference FMU itself and the hanging arm's length from the
-Plant FMU's parameters, so this module needs only the FMUs.
+Plant FMU's parameters, so this module needs only the FMUs. For a URDF arm (the plant's
+``resources/arm.json``) a scenario whose EE attitudes the arm cannot take with the body level
+is refused, naming the joint limit that binds (:func:`check_reachable`, issue 17).
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from fmpy import extract, read_model_description
 
 from uavarm.core.reference import (SCENARIO_BY_NAME, SCENARIOS, WAYPOINT_HOLD, WaypointError,
@@ -215,6 +218,145 @@ def _positive_time(what: str, value) -> float:
     return x
 
 
+# The EE attitudes a URDF arm must reach (issue 17): each scenario's extremes, with the body level.
+REACH_TOL = 1e-6       # [rad] rotation left between the reached and the asked EE attitude
+REACH_DT = 0.02        # [s] sampling of the reference's attitude over the run
+
+
+def _arm_rotation(arm, q):
+    """R_BE(q): the EE frame (the last link's) in the body frame, from the links' axes."""
+    from uavarm.core.rotation import rot_axis
+
+    R = np.eye(3)
+    for link, qk in zip(arm.links, q):
+        R = R @ rot_axis(np.asarray(link.axis, dtype=float), float(qk))
+    return R
+
+
+def _fit_attitude(arm, R_ref, q0, lower, upper):
+    """Body yaw and joint angles within [lower, upper] that bring R_z(psi) R_BE(q) nearest to
+    ``R_ref``: (rotation angle left [rad], psi, q)."""
+    from scipy.optimize import least_squares
+
+    from uavarm.core.rotation import rot_z
+
+    def resid(x):
+        return (rot_z(x[0]) @ _arm_rotation(arm, x[1:]) - R_ref).ravel()
+
+    lo = np.concatenate([[-np.inf], lower])
+    hi = np.concatenate([[np.inf], upper])
+    finite = np.isfinite(lower) & np.isfinite(upper)
+    mid = 0.5 * (np.where(finite, lower, 0.0) + np.where(finite, upper, 0.0))
+    best = None
+    for start in (q0, np.zeros_like(q0), mid):
+        qs = np.clip(start, lower, upper)
+        R0 = rot_z(0.0) @ _arm_rotation(arm, qs)
+        psi0 = math.atan2(R_ref[1, 0], R_ref[0, 0]) - math.atan2(R0[1, 0], R0[0, 0])
+        sol = least_squares(resid, np.concatenate([[psi0], qs]), bounds=(lo, hi), xtol=1e-15,
+                            ftol=1e-15, gtol=1e-15, max_nfev=200 * (len(q0) + 1))
+        R = rot_z(sol.x[0]) @ _arm_rotation(arm, sol.x[1:])
+        angle = math.acos(max(-1.0, min(1.0, 0.5 * (np.trace(R_ref.T @ R) - 1.0))))
+        if best is None or angle < best[0]:
+            best = (angle, float(sol.x[0]), np.array(sol.x[1:]))
+        if angle < REACH_TOL:
+            break
+    return best
+
+
+def _extreme_attitudes(euler):
+    """The rows of ``euler`` (shape (N, 3), ZYX angles) at the extremes of roll, pitch and
+    their sum and difference (one of each, first occurrence)."""
+    phi, theta = euler[:, 0], euler[:, 1]
+    keys = [phi, -phi, theta, -theta, phi + theta, -(phi + theta), phi - theta, theta - phi]
+    rows = []
+    for key in keys:
+        k = int(np.argmax(key))
+        if k not in rows:
+            rows.append(k)
+    return sorted(rows)
+
+
+def check_reachable(arm, scenario: str, euler, times=None, neutral=None) -> None:
+    """Refuse a scenario whose EE attitudes the arm cannot take with the body level.
+
+    Parameters
+    ----------
+    arm : uavarm.core.arm.Arm
+        A URDF arm (the default arm's joints have no limits to check: it returns at once).
+    scenario : str
+        The scenario's name, for the message.
+    euler : array, shape (N, 3), [rad]
+        The EE reference's ZYX Euler angles over the run (:func:`reference_attitudes`).
+    times : array, shape (N,), [s], optional
+        Their times, for the message.
+    neutral : sequence of float, optional
+        The arm's start posture (``init.q<k>``), the first guess of the search.
+
+    Raises
+    ------
+    ScenarioError
+        At the first extreme attitude no body yaw and joint angles within the URDF limits
+        realise: the message names the scenario, the attitude and the joint limit that binds.
+    """
+    from uavarm.core.rotation import euler_to_rot
+
+    if arm.is_paper or not arm.joints:
+        return
+    euler = np.atleast_2d(np.asarray(euler, dtype=float))
+    lower = np.array([j.lower for j in arm.joints], dtype=float)
+    upper = np.array([j.upper for j in arm.joints], dtype=float)
+    q0 = np.zeros(arm.n) if neutral is None else np.asarray(neutral, dtype=float)
+    for k in _extreme_attitudes(euler):
+        R_ref = euler_to_rot(euler[k])
+        angle, _, q = _fit_attitude(arm, R_ref, q0, lower, upper)
+        if angle < REACH_TOL:
+            continue
+        # The binding limit: a joint at a bound whose limit alone, opened, lets the arm reach it.
+        at_bound = [i for i in range(arm.n) if np.isfinite(lower[i]) and q[i] <= lower[i] + 1e-6
+                    or np.isfinite(upper[i]) and q[i] >= upper[i] - 1e-6]
+        binding, needed = [], None
+        for i in at_bound:
+            lo, hi = lower.copy(), upper.copy()
+            lo[i], hi[i] = -np.inf, np.inf
+            a_i, _, q_i = _fit_attitude(arm, R_ref, q, lo, hi)
+            if a_i < REACH_TOL:
+                binding, needed = [i], float(q_i[i])
+                break
+        if not binding:
+            binding = at_bound
+        when = f" at t = {float(times[k]):g} s" if times is not None else ""
+        att = ", ".join(f"{n} = {math.degrees(v):.1f} deg" for n, v in zip(("phi", "theta", "psi"), euler[k]))
+        limits = "; ".join(f"joint {i + 1} ({arm.joints[i].name}) limit [{lower[i]:g}, {upper[i]:g}] rad"
+                           for i in binding) or "the arm's joint axes"
+        need = f" (it needs q{binding[0] + 1} = {needed:.3f} rad)" if needed is not None else ""
+        raise ScenarioError(f"scenario {scenario!r}: the EE attitude {att}{when} is out of reach of arm "
+                            f"{arm.name!r} with the body level ({math.degrees(angle):.2f} deg short): "
+                            f"{limits} binds{need}")
+
+
+def reference_attitudes(scenario: str, reference: dict | None = None, t_end: float | None = None,
+                        waypoints=None, dt: float = REACH_DT):
+    """The EE reference's ZYX Euler angles over a run, from the core's reference generator for
+    the Reference FMU's parameters ``reference`` (its ``--set reference.*``): (times, euler).
+    A waypoint run gives its file's waypoints (``waypoints``, as parsed for the run)."""
+    from uavarm.core.paramtools import set_param
+    from uavarm.core.reference import ReferenceGenerator, ReferenceParams
+
+    sc = get_scenario(scenario)
+    if waypoints is not None:
+        return (np.asarray(waypoints.t, dtype=float),
+                np.asarray(waypoints.pose, dtype=float)[:, 3:6])
+    rp = ReferenceParams()
+    rp.scenario = sc.id
+    for k, v in (reference or {}).items():
+        if k not in ("scenario", "waypoints.file"):
+            set_param(rp, k, v)
+    gen = ReferenceGenerator(rp)
+    t_end = sc.t_end if t_end is None else t_end
+    times = np.linspace(0.0, t_end, max(2, int(math.ceil(t_end / dt)) + 1))
+    return times, np.array([gen.sample(float(t)).euler for t in times])
+
+
 def scenario_run(name: str, dist: Path, *, mode: str = "coordinated", t_end: float | None = None,
                  step: float | None = None, overrides=None, csv: Path | None = None,
                  output_interval: float | None = None, algorithm: str = "gauss-seidel") -> ScenarioRun:
@@ -275,7 +417,13 @@ def scenario_run(name: str, dist: Path, *, mode: str = "coordinated", t_end: flo
     else:
         from uavarm.core.closed_loop import arm_placement
 
-        placement = arm_placement(urdf_arm, {**plant_defaults, **sets["plant"]}.__getitem__, p_E, euler_E)
+        value = {**plant_defaults, **sets["plant"]}.__getitem__
+        placement = arm_placement(urdf_arm, value, p_E, euler_E)
+        run_end = t_end if t_end is not None else (
+            sc.t_end if start.waypoints is None else float(start.waypoints.t[-1]) + WAYPOINT_HOLD)
+        times, euler = reference_attitudes(sc.name, sets["reference"], run_end, start.waypoints)
+        check_reachable(urdf_arm, sc.name, euler, times,
+                        [float(value(f"init.q{k}")) for k in range(1, urdf_arm.n + 1)])
     plant_params = {**placement, **sets["plant"]}
     ctrl_params = {"mode": MODES[mode], **sets["controller"]}
     if t_end is None:

@@ -12,6 +12,7 @@ import dataclasses
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -180,3 +181,288 @@ def test_uavarm_build_refuses_a_bad_urdf_in_one_line_naming_the_file(case, tmp_p
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("uavarm build: ") and str(path) in lines[0] and what in lines[0], r.stderr
     assert not (tmp_path / "dist").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# The native FMUs of a URDF arm in the kit's master (linux64 only: fast C compiles)
+# ---------------------------------------------------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+TOOLS = ROOT.parent / "shared" / "tools"
+ARM_MODELS = ("UAVARMPlant", "UAVARMController")
+
+
+@pytest.fixture(scope="module")
+def native_arms(tmp_path_factory, dist):
+    """``{name: (arm, folder)}``: for ``paper_arm`` and ``arm3``, the native FMI 2 plant and
+    controller for linux64 (``build_native``, as ``uavarm build --arm`` builds them, one
+    platform), beside the session's default native Reference FMU (the reference does not
+    depend on the arm). The four builds run two at a time: one traces its kernels while
+    another's compiler runs."""
+    import shutil
+    from concurrent.futures import ThreadPoolExecutor
+
+    from uavarm.build.build import build_native
+    from uavarm.build.platforms import compiler_of, platform
+
+    if compiler_of(platform("linux64")) is None:  # pragma: no cover - every CI machine has cc
+        pytest.skip("no C compiler for the native FMUs")
+    reference = dist / "native" / "UAVARMReference.fmu"
+    if not reference.is_file():
+        pytest.skip("no native FMUs in the session's build (uavarm build warned why)")
+    out = {}
+    for name in ("paper_arm", "arm3"):
+        out[name] = (load_arm(example(name)), tmp_path_factory.mktemp(f"native_{name}"))
+        shutil.copy(reference, out[name][1] / reference.name)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        jobs = [pool.submit(build_native, model, folder, platforms=["linux64"], arm=arm)
+                for arm, folder in out.values() for model in ARM_MODELS]
+        for job in jobs:
+            job.result()
+    return out
+
+
+@pytest.fixture(scope="module")
+def paper_arm_native(native_arms):
+    return native_arms["paper_arm"]
+
+
+@pytest.fixture(scope="module")
+def arm3_native(native_arms):
+    return native_arms["arm3"]
+
+
+def _master_run(folder, scenario, t_end, overrides=None):
+    from uavarm.cosim.master import Master
+    from uavarm.cosim.scenarios import scenario_run
+
+    result = Master(scenario_run(scenario, folder, t_end=t_end, overrides=overrides).config).run()
+    assert result.error is None, result.error
+    return result.data
+
+
+def _column_bits(a) -> bytes:
+    return np.ascontiguousarray(a).view(np.uint8).tobytes()
+
+
+def test_the_native_fmus_of_paper_arm_urdf_close_the_tower_loop_as_the_default_ones_bit_for_bit(
+        paper_arm_native, dist):
+    _, folder = paper_arm_native
+    urdf = _master_run(folder, "tower", 1.0)
+    default = _master_run(dist / "native", "tower", 1.0)
+    assert urdf.dtype.names == default.dtype.names
+    assert len(urdf) == len(default) > 500
+    assert float(np.ptp(default["plant.ee.p.x"])) + float(np.ptp(default["plant.q1"])) > 0.0  # it moved
+    for column in default.dtype.names:
+        assert _column_bits(urdf[column]) == _column_bits(default[column]), f"tower: {column} differs"
+
+
+def test_the_native_fmus_of_arm3_pass_fmpys_validation(arm3_native):
+    from fmpy.validation import validate_fmu
+
+    _, folder = arm3_native
+    problems = {model: validate_fmu(str(folder / f"{model}.fmu")) for model in ARM_MODELS}
+    # Known, not the arm's: the aero merge's ground.factor.1..4 (signals.py) break FMI's structured
+    # naming (a digit after a dot), in the default plant too. Anything else fails here.
+    aero = [p for p in problems["UAVARMPlant"] if p.startswith('"ground.factor.')]
+    if aero and len(aero) == len(problems["UAVARMPlant"]) and not problems["UAVARMController"]:
+        pytest.xfail(f"the plant's ground.factor.N names are not FMI structured names: {len(aero)} problems")
+    assert problems == {model: [] for model in ARM_MODELS}
+
+
+def test_the_native_fmus_of_arm3_name_the_urdf_joints_in_their_variables(arm3_native):
+    from fmpy import read_model_description
+
+    arm, folder = arm3_native
+    plant = {v.name: v for v in read_model_description(str(folder / "UAVARMPlant.fmu")).modelVariables}
+    ctrl = {v.name: v for v in read_model_description(str(folder / "UAVARMController.fmu")).modelVariables}
+    assert arm.n == 3
+    for k, joint in enumerate(arm.joints, 1):
+        for name in (f"q{k}", f"dq{k}", f"u.tau_q{k}", f"init.q{k}"):
+            assert name in plant, name
+            assert joint.name in (plant[name].description or ""), (name, plant[name].description)
+        for name in (f"q{k}", f"dq{k}", f"u.tau_q{k}"):
+            assert name in ctrl, name
+            assert joint.name in (ctrl[name].description or ""), (name, ctrl[name].description)
+    assert "q4" not in plant and "u.tau_q4" not in ctrl
+
+
+def test_the_native_fmus_of_arm3_hover_in_the_master_with_the_ee_on_the_reference(arm3_native):
+    arm, folder = arm3_native
+    data = _master_run(folder, "hover", 0.5)
+    assert data["time"][-1] == pytest.approx(0.5)
+    ee = np.column_stack([data[f"plant.ee.p.{k}"] for k in "xyz"])
+    ref = np.column_stack([data[f"reference.ref.p.{k}"] for k in "xyz"])
+    err = np.linalg.norm(ee - ref, axis=1)
+    print(f"arm3 hover, native FMUs: EE position error at most {err.max():.2e} m over 0.5 s")
+    assert err.max() < 1e-3, err.max()
+    for k, joint in enumerate(arm.joints, 1):
+        q = data[f"plant.q{k}"]
+        assert np.all(np.isfinite(q)) and q.min() >= joint.lower and q.max() <= joint.upper, joint.name
+
+
+def _tool(env: str, default: Path) -> Path:
+    """A tool's executable from ``$env``, else ``default`` (tests/test_external_tools.py's lookup);
+    the test is skipped, saying why, without it."""
+    import os
+
+    given = os.environ.get(env)
+    path = Path(given) if given else default
+    if not path.is_file():
+        where = f"${env} = {given}" if given else f"{default} (set ${env} to use another)"
+        pytest.skip(f"{path.name} not found: {where}")
+    return path
+
+
+def test_fmusim_runs_the_native_plant_of_arm3(arm3_native, tmp_path):
+    fmusim = _tool("FMUSIM", TOOLS / "fmusim" / "fmusim")
+    arm, folder = arm3_native
+    fmu = folder / "UAVARMPlant.fmu"
+    out = tmp_path / "out.csv"
+    r = subprocess.run([str(fmusim), "simulate", "--interface-type", "cs", "--stop-time", "0.1",
+                        "--output-interval", "0.001", "--output-file", str(out), str(fmu)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    data = np.genfromtxt(out, delimiter=",", names=True, deletechars="")
+    assert data["time"][-1] == pytest.approx(0.1)
+    for k in range(1, arm.n + 1):
+        assert np.all(np.isfinite(data[f"q{k}"]))
+
+
+# ---------------------------------------------------------------------------------------------
+# Scenarios a URDF arm cannot reach are refused, naming the limit
+# ---------------------------------------------------------------------------------------------
+
+def _tight_arm3(tmp_path):
+    """arm3 with its roll joint narrowed to +-0.3 rad: the wrist scenario rolls the EE 30 deg."""
+    text = example("arm3").read_text()
+    old = '<limit lower="-1.5708" upper="1.5708" effort="4.0"'
+    assert old in text
+    path = tmp_path / "arm3_tight.urdf"
+    path.write_text(text.replace(old, '<limit lower="-0.3" upper="0.3" effort="4.0"'))
+    return path
+
+
+def test_the_example_arms_reach_every_scenarios_attitudes():
+    from uavarm.cosim.scenarios import check_reachable, reference_attitudes
+
+    arms = [load_arm(example(name)) for name in ("paper_arm", "arm3", "arm4")]
+    for scenario in ("hover", "step", "circle", "helix", "wrist", "tower"):
+        times, euler = reference_attitudes(scenario)
+        for arm in arms:
+            check_reachable(arm, scenario, euler, times)  # raises if not
+
+
+def test_a_wrist_roll_beyond_a_urdf_limit_is_refused_naming_the_scenario_and_the_limit(tmp_path):
+    from uavarm.cosim.scenarios import ScenarioError, check_reachable, reference_attitudes
+
+    arm = load_arm(_tight_arm3(tmp_path))
+    times, euler = reference_attitudes("tower")
+    check_reachable(arm, "tower", euler, times)  # the tower tilts the tool in pitch only
+    times, euler = reference_attitudes("wrist")
+    with pytest.raises(ScenarioError, match=r"scenario 'wrist': the EE attitude phi = 30\.0 deg, theta = 0\.0 deg, "
+                                            r"psi = 0\.0 deg at t = \S+ s is out of reach .*"
+                                            r"joint 1 \(roll\) limit \[-0\.3, 0\.3\] rad binds \(it needs q1 = 0\.524 rad\)"):
+        check_reachable(arm, "wrist", euler, times)
+    # A narrower roll amplitude (--set reference.wrist.roll=...) is within reach.
+    times, euler = reference_attitudes("wrist", {"wrist.roll": 0.25})
+    check_reachable(arm, "wrist", euler, times)
+
+
+def test_scenario_run_refuses_a_wrist_the_plants_arm_cannot_reach(arm3_native, tmp_path):
+    """The plant FMU's arm (its resources/arm.json) is what scenario_run checks: arm3's native
+    FMUs with the tight arm written into the plant's arm.json."""
+    import shutil
+    import zipfile
+
+    from uavarm.core.fmi_support import ARM_RESOURCE
+    from uavarm.cosim.scenarios import ScenarioError, scenario_run
+
+    _, folder = arm3_native
+    tight = load_arm(_tight_arm3(tmp_path))
+    out = tmp_path / "tight"
+    out.mkdir()
+    for f in folder.glob("*.fmu"):
+        if f.name != "UAVARMPlant.fmu":
+            shutil.copy(f, out / f.name)
+    with zipfile.ZipFile(folder / "UAVARMPlant.fmu") as src, \
+            zipfile.ZipFile(out / "UAVARMPlant.fmu", "w", zipfile.ZIP_DEFLATED) as dst:
+        for item in src.infolist():
+            data = src.read(item.filename)
+            if item.filename == f"resources/{ARM_RESOURCE}":
+                data = tight.to_json().encode("utf-8")
+            dst.writestr(item, data)
+    with pytest.raises(ScenarioError, match=r"scenario 'wrist'.*joint 1 \(roll\) limit \[-0\.3, 0\.3\] rad binds"):
+        scenario_run("wrist", out)
+    scenario_run("tower", out)  # within reach: configured
+    scenario_run("wrist", folder)  # arm3 as shipped reaches the wrist
+
+
+# ---------------------------------------------------------------------------------------------
+# uavarm build --arm, then uavarm run: the whole build and whole scenarios (long profile)
+# ---------------------------------------------------------------------------------------------
+
+TRACKING = {"circle": 0.5e-3, "wrist": 3e-3}  # [m] EE position RMSE in the measurement window (issue 17)
+_ARM4_WRIST = pytest.mark.xfail(strict=True, reason="open: arm4's wrist scenario tracks to about 4 mm RMSE, "
+                                "not 3 (docs/controller.md, 'Arms other than the roll-tilt wrist', open; "
+                                "tests/test_arm_law.py has it open on the core too)")
+
+
+def _uavarm(*args, timeout=3600):
+    r = subprocess.run([sys.executable, "-m", "uavarm.cosim", *map(str, args)], capture_output=True, text=True,
+                       cwd=ROOT, timeout=timeout)
+    assert r.returncode == 0, r.stdout + r.stderr
+    return r.stdout
+
+
+@pytest.fixture(scope="module")
+def cli_build(tmp_path_factory):
+    """``uavarm --dist DIR build --arm ARM.urdf`` of an example arm, once per arm: the whole build
+    (pythonfmu, native, FMI 3, the SSPs). ``cli_build(name)`` gives DIR."""
+    built = {}
+
+    def get(name):
+        if name not in built:
+            dist = tmp_path_factory.mktemp(f"cli_{name}") / "dist"
+            out = _uavarm("--dist", dist, "build", "--arm", example(name))
+            for f in ("UAVARMPlant.fmu", "UAVARMController.fmu", "UAVARMReference.fmu", "UAVARM.ssp",
+                      "native/UAVARMPlant.fmu", "native/UAVARMController.fmu", "native/UAVARM.ssp",
+                      "fmi3/UAVARMPlant.fmu", "fmi3/UAVARMController.fmu"):
+                assert (dist / f).is_file(), (f, out)
+            built[name] = dist
+        return built[name]
+
+    return get
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("name, scenario", [("arm3", "circle"), ("arm3", "wrist"), ("arm4", "circle"),
+                                            pytest.param("arm4", "wrist", marks=_ARM4_WRIST)])
+def test_uavarm_run_of_a_urdf_arm_tracks_within_the_joint_limits_native_as_pythonfmu(cli_build, name, scenario,
+                                                                                      tmp_path):
+    """Issue 17: circle <= 0.5 mm and wrist <= 3 mm EE position RMSE in the measurement window,
+    the joints within their URDF limits throughout; the native FMUs give the pythonfmu ones'
+    results bit for bit."""
+    from uavarm.core.reference import get_scenario
+    from uavarm.cosim.scenarios import measurement_window
+
+    arm = load_arm(example(name))
+    dist = cli_build(name)
+    results = {}
+    for kind, extra in (("pythonfmu", []), ("native", ["--fmus", "native"])):
+        _uavarm("--dist", dist, "run", scenario, "--no-plots", *extra, "--out", tmp_path / kind)
+        results[kind] = tmp_path / kind / f"{scenario}_coordinated" / "results.csv"
+    data = np.genfromtxt(results["pythonfmu"], delimiter=",", names=True, deletechars="")
+    t = data["time"]
+    assert t[-1] == pytest.approx(get_scenario(scenario).t_end)
+    w0, w1 = measurement_window(scenario, float(t[-1]))
+    mask = (t >= w0 - 1e-9) & (t <= w1 + 1e-9)
+    ee = np.column_stack([data[f"plant.ee.p.{k}"] for k in "xyz"])
+    ref = np.column_stack([data[f"reference.ref.p.{k}"] for k in "xyz"])
+    rmse = float(np.sqrt(np.mean(np.sum((ee - ref)[mask] ** 2, axis=1))))
+    print(f"{name} {scenario}: EE position RMSE {rmse * 1e3:.3f} mm over [{w0:g}, {w1:g}] s")
+    assert results["native"].read_bytes() == results["pythonfmu"].read_bytes(), f"{name}/{scenario}"
+    for k, joint in enumerate(arm.joints, 1):
+        q = data[f"plant.q{k}"]
+        assert joint.lower <= q.min() and q.max() <= joint.upper, (name, scenario, joint.name, q.min(), q.max())
+    assert rmse <= TRACKING[scenario], (name, scenario, rmse)

@@ -80,7 +80,7 @@ def test_rotorpy_is_the_oracle_of_the_aerodynamic_wrench():
             ours_M = np.array([y[f"air.M.{k}"] for k in "xyz"])
             np.testing.assert_allclose(ours_F, F, rtol=1e-12, atol=1e-12 * np.linalg.norm(F))
             np.testing.assert_allclose(ours_M, M, rtol=1e-12, atol=1e-12 * np.linalg.norm(M))
-            assert all(y[f"ground.factor.{i}"] == 1.0 for i in range(1, 5))
+            assert all(y[f"ground.factor{i}"] == 1.0 for i in range(1, 5))
 
 
 def test_defaults_give_the_thrusts_wrench_only():
@@ -123,8 +123,8 @@ def test_ground_factor_against_cheeseman_bennett():
     for i, a in enumerate(ROTOR_ANGLES):
         hub = np.array([0.0, 0.0, 0.5]) + Rwb @ (p.rotor.L * np.array([math.cos(a), math.sin(a), 0.0]))
         want = 1.0 / (1.0 - (R / (4.0 * (hub[2] - 0.2))) ** 2)
-        assert y[f"ground.factor.{i + 1}"] == pytest.approx(want, rel=1e-13)
-    fz = sum(4.0 * y[f"ground.factor.{i}"] for i in range(1, 5))
+        assert y[f"ground.factor{i + 1}"] == pytest.approx(want, rel=1e-13)
+    fz = sum(4.0 * y[f"ground.factor{i}"] for i in range(1, 5))
     assert y["air.F.z"] == pytest.approx(fz, rel=1e-13)
 
 
@@ -137,8 +137,8 @@ def _hover_thrust(params, height, t_end=0.6):
     model = plant.PlantModel(p)
     W = float(arm_chain(p).total_mass) * p.g
     y = model.outputs()
-    g = y["ground.factor.1"]
-    assert all(y[f"ground.factor.{i}"] == g for i in range(2, 5))
+    g = y["ground.factor1"]
+    assert all(y[f"ground.factor{i}"] == g for i in range(2, 5))
     # Hold: command the thrust that balances the weight with the factor, check the vehicle stays.
     f = W / g
     model.step(t_end, [f, 0.0, 0.0, 0.0, 0.0, 0.0])
@@ -232,7 +232,7 @@ def test_the_controller_hovering_near_the_ground_commands_less_thrust_by_the_fac
     t = res["time"]
     late = t > 4.0
     W = float(arm_chain(p0).total_mass) * p0.g
-    g = res["ground.factor.1"][late]
+    g = res["ground.factor1"][late]
     f = sum(res[f"rotor.f{i}"][late] for i in range(1, 5))
     want = 1.0 / (1.0 - (R / (4.0 * max(h, 0.5 * R))) ** 2)
     assert np.all(np.abs(g - want) < 1e-3 * want)

@@ -12,6 +12,7 @@ from fmpy import read_model_description
 
 import uavarm.cosim.check_steps as cs
 from uavarm.build.packaging import build_slave_fmu
+from uavarm.core.fmi_support import plant_spec
 from uavarm.cosim.check_steps import StepCheckConfigError, StepCheckError, check_steps, main
 
 from fmi3_helpers import euler_fmus
@@ -66,6 +67,10 @@ def _euler(h, t_end, u_of_t, x0=0.0):
     return np.array(out)
 
 
+# The plant FMU's outputs, each compared at every step.
+N_OUTPUTS = len(plant_spec().names("output"))
+
+
 # ---------------------------------------------------------------------------------------------
 # The plant passes, the toy fails
 # ---------------------------------------------------------------------------------------------
@@ -74,7 +79,8 @@ def test_plant_is_step_consistent_around_hover(plant, hover_csv, capsys):
     code = main([str(plant), "--steps", "0.001,0.002,0.005", "--input", str(hover_csv), "--tol", "1e-9"])
     out = capsys.readouterr().out
     assert code == 0, out
-    assert "OK: all 74 deviations <= 1e-09" in out
+    # one deviation per output for each of the two steps compared with the reference step
+    assert f"OK: all {2 * N_OUTPUTS} deviations <= 1e-09" in out
     report = check_steps(plant, inputs_csv=hover_csv, tol=1e-9)
     assert report.ok and report.steps == (0.001, 0.002, 0.005)
     # compared on the common grid of the three steps, to the CSV's end
@@ -132,7 +138,7 @@ def test_table_shows_the_top_ten(plant, hover_csv):
     text = check_steps(plant, inputs_csv=hover_csv).table()
     lines = text.splitlines()
     assert len(lines) == 1 + 1 + 10 + 1 + 1  # title, header, 10 rows, "... more", verdict
-    assert "64 more" in lines[-2]
+    assert f"{2 * N_OUTPUTS - 10} more" in lines[-2]
 
 
 # ---------------------------------------------------------------------------------------------

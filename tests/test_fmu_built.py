@@ -126,7 +126,7 @@ def test_plant_and_controller_ship_their_kernels_and_the_reference_none(built):
     expected = {"resources/kernels/plant.json", "resources/kernels/plant.py", "resources/kernels/plant.c"}
     assert expected <= names
     assert ("resources/kernels/plant.so" in names) is compiled
-    assert [k["name"] for k in manifest["kernels"]] == ["step_free", "step_force", "outputs"]
+    assert [k["name"] for k in manifest["kernels"]] == ["step_free", "step_force", "step_free_aero", "step_force_aero", "outputs"]
     assert built["UAVARMController"].kernels == (("controller", compiled),)
     with zipfile.ZipFile(built["UAVARMController"].path) as zf:
         names = set(zf.namelist())

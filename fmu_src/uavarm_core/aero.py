@@ -136,7 +136,7 @@ def body_wrench_rec(ac, A, f, R, p, va, w):
 
 
 def air_outputs_rec(ac, A, f, R, p, va, w) -> list:
-    """``[air.F.x, .y, .z, air.M.x, .y, .z, ground.factor.1..4]``: the total of
+    """``[air.F.x, .y, .z, air.M.x, .y, .z, ground.factor1..4]``: the total of
     :func:`body_wrench_rec`, as RotorPy's ``compute_body_wrench`` returns it."""
     wrench, e, factors = body_wrench_rec(ac, A, f, R, p, va, w)
     return [e[0], e[1], wrench[0] + e[2], wrench[1] + e[3], wrench[2] + e[4], wrench[3] + e[5]] + factors

@@ -58,7 +58,7 @@ def joint_signals(joints: tuple[str, ...]) -> dict:
         # Rotor aerodynamics (docs/model.md, "Rotor aerodynamics"), with the wind of the last step.
         + _xyz("air.F", "N", "force of the rotors and the air on the body, in B")
         + _xyz("air.M", "N.m", "moment of the rotors and the air on the body, in B about its CoM")
-        + [(f"ground.factor.{i}", "1", f"ground-effect thrust factor of rotor {i}") for i in range(1, 5)]
+        + [(f"ground.factor{i}", "1", f"ground-effect thrust factor of rotor {i}") for i in range(1, 5)]
     )
     out["CONTROLLER_INPUT_SIGNALS"] = state + REF_SIGNALS
     out["CONTROLLER_OUTPUT_SIGNALS"] = out["U_SIGNALS"] + DIAGNOSTIC_SIGNALS

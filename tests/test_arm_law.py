@@ -375,15 +375,10 @@ def test_the_urdf_arms_hover_at_rest():
     assert error is None and m["pos_max"] <= 1e-6 and np.max(np.abs(q)) <= 1e-6
 
 
-_ARM4_WRIST = pytest.mark.xfail(strict=True, reason="open: arm4's wrist scenario tracks to about "
-                                "4 mm RMSE, not 3 (docs/controller.md, 'Arms other than the "
-                                "roll-tilt wrist', open)")
-
-
 @pytest.mark.long  # closed loops of 20 s: the long profile (README, "Tests")
 @pytest.mark.parametrize("name, scenario, bound", [
     ("arm3", "circle", 0.5e-3), ("arm3", "wrist", 3e-3), ("arm4", "circle", 0.5e-3),
-    pytest.param("arm4", "wrist", 3e-3, marks=_ARM4_WRIST)])
+    ("arm4", "wrist", 3e-3)])
 def test_the_urdf_arms_track_circle_and_wrist(name, scenario, bound):
     """Issue 17: circle <= 0.5 mm and wrist <= 3 mm EE position RMSE, the joints inside their
     limits and their rates inside the URDF's velocity limits (the plant refuses a step

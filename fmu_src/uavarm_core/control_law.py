@@ -140,8 +140,10 @@ LIMIT_STIFFNESS = 10.0
 LIMIT_SMOOTHING = 1.0
 # Smallest joint-limit margin the posture cost divides by [rad].
 MARGIN_MIN = 1e-6
-# Damping of the rotational-acceleration solve, relative to the trace of A W^-1 A^T.
-ACC_DAMPING = 1e-10
+# Damping of the rotational-acceleration solve, relative to the trace of A W^-1 A^T (small:
+# with POSTURE_GROWTH the metric spans four decades, and the damping must stay below the
+# smallest direction's eigenvalue).
+ACC_DAMPING = 1e-12
 # Weight of the body yaw in the metric W = diag(YAW_WEIGHT, joint curvatures) of both the
 # inverse kinematics and the rotational-acceleration solve. The yaw has no posture cost; a small
 # weight lets the minimum-norm motion move it as the posture-optimal solution does, so that
@@ -150,6 +152,12 @@ YAW_WEIGHT = 0.01
 # An infinite joint limit enters the generated kernel (whose constants must be finite) as
 # this number, with the same effect: no limit zone.
 LIMIT_INF = 1e300
+# Joint i's posture cost (and so its weight in the metric W) is POSTURE_GROWTH**i times joint
+# 0's: a body tilt is taken up by the joints nearest the body. With equal weights the nominal
+# posture split a body pitch between all the joints about y, so the tool swung with the body by
+# the depth of the last of them (arm3: 0.156 m/rad, arm4: 0.256 m/rad of thrust tilt), and the
+# offset prediction's two passes amplified that on every fast reference (docs/controller.md).
+POSTURE_GROWTH = 10.0
 
 
 def layout_size(layout) -> int:
@@ -483,7 +491,7 @@ def posture_step(q, post):
         # less the zone's gradient at the neutral posture, so that it is the cost's minimum
         grad = (q[i] - q_n) + (gl - limit_force(q_n, lo, hi, mg)[0])
         step.append(-grad / h)
-        curv.append(h)
+        curv.append(h * POSTURE_GROWTH ** i)
     return step, curv
 
 

@@ -262,11 +262,6 @@ def test_the_native_fmus_of_arm3_pass_fmpys_validation(arm3_native):
 
     _, folder = arm3_native
     problems = {model: validate_fmu(str(folder / f"{model}.fmu")) for model in ARM_MODELS}
-    # Known, not the arm's: the aero merge's ground.factor.1..4 (signals.py) break FMI's structured
-    # naming (a digit after a dot), in the default plant too. Anything else fails here.
-    aero = [p for p in problems["UAVARMPlant"] if p.startswith('"ground.factor.')]
-    if aero and len(aero) == len(problems["UAVARMPlant"]) and not problems["UAVARMController"]:
-        pytest.xfail(f"the plant's ground.factor.N names are not FMI structured names: {len(aero)} problems")
     assert problems == {model: [] for model in ARM_MODELS}
 
 
@@ -403,9 +398,9 @@ def test_scenario_run_refuses_a_wrist_the_plants_arm_cannot_reach(arm3_native, t
 # ---------------------------------------------------------------------------------------------
 
 TRACKING = {"circle": 0.5e-3, "wrist": 3e-3}  # [m] EE position RMSE in the measurement window (issue 17)
-_ARM4_WRIST = pytest.mark.xfail(strict=True, reason="open: arm4's wrist scenario tracks to about 4 mm RMSE, "
-                                "not 3 (docs/controller.md, 'Arms other than the roll-tilt wrist', open; "
-                                "tests/test_arm_law.py has it open on the core too)")
+# Open (docs/controller.md, "Arms other than the roll-tilt wrist"; tests/test_arm_law.py has it open
+# on the core too): only the RMSE bound is waived, the limits and native = pythonfmu still hold.
+OPEN_TRACKING = {("arm4", "wrist"): "open: arm4's wrist scenario tracks to about 4 mm RMSE, not 3"}
 
 
 def _uavarm(*args, timeout=3600):
@@ -437,7 +432,7 @@ def cli_build(tmp_path_factory):
 
 @pytest.mark.long
 @pytest.mark.parametrize("name, scenario", [("arm3", "circle"), ("arm3", "wrist"), ("arm4", "circle"),
-                                            pytest.param("arm4", "wrist", marks=_ARM4_WRIST)])
+                                            ("arm4", "wrist")])
 def test_uavarm_run_of_a_urdf_arm_tracks_within_the_joint_limits_native_as_pythonfmu(cli_build, name, scenario,
                                                                                       tmp_path):
     """Issue 17: circle <= 0.5 mm and wrist <= 3 mm EE position RMSE in the measurement window,
@@ -465,4 +460,7 @@ def test_uavarm_run_of_a_urdf_arm_tracks_within_the_joint_limits_native_as_pytho
     for k, joint in enumerate(arm.joints, 1):
         q = data[f"plant.q{k}"]
         assert joint.lower <= q.min() and q.max() <= joint.upper, (name, scenario, joint.name, q.min(), q.max())
+    if (name, scenario) in OPEN_TRACKING:
+        assert rmse > TRACKING[scenario], f"{name}/{scenario} now tracks within the bound: close it in OPEN_TRACKING"
+        pytest.xfail(f"{OPEN_TRACKING[name, scenario]} ({rmse * 1e3:.2f} mm)")
     assert rmse <= TRACKING[scenario], (name, scenario, rmse)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -400,7 +401,7 @@ def test_scenario_run_refuses_a_wrist_the_plants_arm_cannot_reach(arm3_native, t
 TRACKING = {"circle": 0.5e-3, "wrist": 3e-3}  # [m] EE position RMSE in the measurement window (issue 17)
 # Open (docs/controller.md, "Arms other than the roll-tilt wrist"; tests/test_arm_law.py has it open
 # on the core too): only the RMSE bound is waived, the limits and native = pythonfmu still hold.
-OPEN_TRACKING = {("arm4", "wrist"): "open: arm4's wrist scenario tracks to about 4 mm RMSE, not 3"}
+OPEN_TRACKING: dict = {}  # (arm, scenario): why (none open: arm4's wrist tracks to 2.7 mm since 3fe1e89)
 
 
 def _uavarm(*args, timeout=3600):
@@ -464,3 +465,59 @@ def test_uavarm_run_of_a_urdf_arm_tracks_within_the_joint_limits_native_as_pytho
         assert rmse > TRACKING[scenario], f"{name}/{scenario} now tracks within the bound: close it in OPEN_TRACKING"
         pytest.xfail(f"{OPEN_TRACKING[name, scenario]} ({rmse * 1e3:.2f} mm)")
     assert rmse <= TRACKING[scenario], (name, scenario, rmse)
+
+
+def test_the_native_plant_fmu_of_arm3_integrates_as_pinocchios_aba_for_one_second(arm3_native):
+    """The issue's check on the FMU itself: the native plant FMU built from arm3.urdf, stepped
+    for 1 s at 1 ms under thrust, body and joint torques, against an RK4 of Pinocchio's aba on
+    the model Pinocchio reads from the same URDF (no drag, no friction, ideal motors)."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    arm, folder = arm3_native
+    path = folder / "UAVARMPlant.fmu"
+    md = read_model_description(str(path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    n = arm.n
+    start = {f"drag.{g}.{k}": 0.0 for g in ("lin", "rot") for k in "xyz"}
+    start.update({f"arm.friction.q{k}": 0.0 for k in range(1, n + 1)})
+    start.update({"init.q2": 0.3, "init.q3": -0.2, "init.dq1": 0.5})
+    unzip = extract(str(path))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="arm3")
+    fmu.instantiate()
+    fmu.setReal([vr[k] for k in start], list(start.values()))
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    states = [f"p.{k}" for k in "xyz"] + [f"quat.{k}" for k in "wxyz"] + [f"q{k}" for k in range(1, n + 1)] \
+        + [f"v.{k}" for k in "xyz"] + [f"omega.{k}" for k in "xyz"] + [f"dq{k}" for k in range(1, n + 1)]
+    x0 = fmu.getReal([vr[s] for s in states])
+    chain = arm.chain(1.5, (0.015, 0.015, 0.028), 0.0)
+    weight = chain.total_mass * 9.81
+    h, steps = 1e-3, 1000
+
+    def u_of(k):
+        t = k * h
+        return [weight * (1.0 + 0.05 * math.sin(7 * t)), 0.02 * math.sin(5 * t), -0.015 * math.cos(3 * t),
+                0.01 * math.sin(2 * t)] + [0.05 * math.sin((j + 2) * t) for j in range(n)]
+
+    u_vr = [vr[k] for k in ("u.f", "u.tau_x", "u.tau_y", "u.tau_z")] + [vr[f"u.tau_q{k}"] for k in range(1, n + 1)]
+    for k in range(steps):
+        fmu.setReal(u_vr, u_of(k))
+        fmu.doStep(currentCommunicationPoint=k * h, communicationStepSize=h)  # raises on an error status
+    x_fmu = np.array(fmu.getReal([vr[s] for s in states]))
+    fmu.terminate()
+    fmu.freeInstance()
+    shutil.rmtree(unzip, ignore_errors=True)
+
+    def tau_of(k):
+        u = u_of(k)
+        return np.array([0.0, 0.0, u[0], u[1], u[2], u[3], *u[4:]])
+
+    x_pin = _pinocchio_rk4(example("arm3"), x0, tau_of, h, steps)
+    assert np.max(np.abs(x_fmu[7:7 + n] - np.array(x0[7:7 + n]))) > 0.05  # the arm moved
+    err = np.abs(x_fmu - x_pin)
+    print(f"arm3 native plant FMU vs Pinocchio aba, 1 s: position {err[0:3].max():.1e} m, "
+          f"joints {err[7:7 + n].max():.1e} rad, rates {err[7 + n:].max():.1e}")
+    assert err[0:3].max() < 1e-11 and err[7:].max() < 1e-10, err  # measured: 1e-14

@@ -210,3 +210,18 @@ def run_steps(inst, t0: float, h: float, n: int, before_step: Optional[Callable[
         inst.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
         rows.append(inst.get(outputs))
     return rows
+
+
+def external_tool(env: str, default: Path) -> Path:
+    """An external tool's executable (fmusim, fmuCheck, OMSimulator): ``$env``, else ``default``
+    (the prebuilt tools beside the repository); the test is skipped, saying why, without it."""
+    import os
+
+    import pytest
+
+    given = os.environ.get(env)
+    path = Path(given) if given else default
+    if not path.is_file():
+        where = f"${env} = {given}" if given else f"{default} (set ${env} to use another)"
+        pytest.skip(f"{path.name} not found: {where}")
+    return path

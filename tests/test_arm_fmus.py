@@ -22,6 +22,8 @@ from uavarm.core import params as P
 from uavarm.core import plant as PL
 from uavarm.core.urdf import example, load_arm
 
+from fmu_helpers import external_tool  # noqa: E402
+
 pin = pytest.importorskip("pinocchio")
 
 
@@ -297,17 +299,7 @@ def test_the_native_fmus_of_arm3_hover_in_the_master_with_the_ee_on_the_referenc
         assert np.all(np.isfinite(q)) and q.min() >= joint.lower and q.max() <= joint.upper, joint.name
 
 
-def _tool(env: str, default: Path) -> Path:
-    """A tool's executable from ``$env``, else ``default`` (tests/test_external_tools.py's lookup);
-    the test is skipped, saying why, without it."""
-    import os
-
-    given = os.environ.get(env)
-    path = Path(given) if given else default
-    if not path.is_file():
-        where = f"${env} = {given}" if given else f"{default} (set ${env} to use another)"
-        pytest.skip(f"{path.name} not found: {where}")
-    return path
+_tool = external_tool  # fmu_helpers: $ENV, else the prebuilt tool beside the repository
 
 
 def test_fmusim_runs_the_native_plant_of_arm3(arm3_native, tmp_path):

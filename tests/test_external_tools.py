@@ -7,13 +7,14 @@ Both tools exit 0 even when a run fails, so the tests read their logs and result
 from __future__ import annotations
 
 import math
-import os
 import re
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from fmu_helpers import external_tool  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TOOLS = ROOT.parent / "shared" / "tools"
@@ -22,13 +23,7 @@ OMS_STOP, EE_FROM, EE_TOL = 3.5, 3.0, 1e-3
 CHECK_STOP, CHECK_STEP = 0.05, 1e-3
 
 
-def _tool(env: str, default: Path) -> Path:
-    given = os.environ.get(env)
-    path = Path(given) if given else default
-    if not path.is_file():
-        where = f"${env} = {given}" if given else f"{default} (set ${env} to use another)"
-        pytest.skip(f"{path.name} not found: {where}")
-    return path
+_tool = external_tool  # fmu_helpers: $ENV, else the prebuilt tool beside the repository
 
 
 def _problems(log: str) -> list[str]:

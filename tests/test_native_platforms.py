@@ -44,6 +44,7 @@ from uavarm.build import FMU_NAMES  # noqa: E402
 from uavarm.build.build import NATIVE_FOLDER, native_model_description  # noqa: E402
 from uavarm.build.native import FMI2_CS_FUNCTIONS  # noqa: E402
 from uavarm.build import platforms as P  # noqa: E402
+from fmu_helpers import external_tool  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TOOLS = ROOT.parent / "shared" / "tools"
@@ -61,13 +62,7 @@ POSITIONS = ("plant.p.x", "plant.p.y", "plant.p.z", "plant.ee.p.x", "plant.ee.p.
 # Fixtures and helpers
 # =============================================================================================
 
-def _tool(env: str, default: Path) -> Path:
-    given = os.environ.get(env)
-    path = Path(given) if given else default
-    if not path.is_file():
-        where = f"${env} = {given}" if given else f"{default} (set ${env} to use another)"
-        pytest.skip(f"{path.name} not found: {where}")
-    return path
+_tool = external_tool  # fmu_helpers: $ENV, else the prebuilt tool beside the repository
 
 
 def _on_path(env: str, default: str) -> str:

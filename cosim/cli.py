@@ -75,12 +75,30 @@ def cmd_build(args) -> int:
     except ImportError:
         write_ssp = None
     if write_ssp is not None:
-        ssp = write_ssp(Path(args.dist))
+        ssp_scenario = {}
+        if arm is not None:  # the SSP's scenario, if the arm can take its EE attitudes; else hover
+            ssp_scenario = _ssp_scenario_for(arm, args.arm)
+        ssp = write_ssp(Path(args.dist), **ssp_scenario)
         print(f"{ssp}  SSP 1.0 system of the {len(built)} FMUs")
         native = Path(args.dist) / NATIVE_FOLDER
         if all((native / f).is_file() for f in FMU_FILES.values()):  # built unless UAVARM_NATIVE=0
-            print(f"{write_ssp(native)}  SSP 1.0 system of the native FMUs")
+            print(f"{write_ssp(native, **ssp_scenario)}  SSP 1.0 system of the native FMUs")
     return 0
+
+
+def _ssp_scenario_for(arm, source) -> dict:
+    """``write_ssp``'s scenario for a URDF arm: its default (``tower``), or ``hover`` with a
+    note when the arm cannot take the tower's EE tilt with the body level."""
+    from .scenarios import ScenarioError, check_reachable, reference_attitudes
+    from .ssp import DEFAULT_SCENARIO
+
+    times, euler = reference_attitudes(DEFAULT_SCENARIO)
+    try:
+        check_reachable(arm, DEFAULT_SCENARIO, euler, times, arm.neutral())
+    except ScenarioError as exc:
+        print(f"{source}: the SSP flies hover: {exc}")
+        return {"scenario": "hover"}
+    return {}
 
 
 def cmd_list(args) -> int:

@@ -513,3 +513,15 @@ def test_the_native_plant_fmu_of_arm3_integrates_as_pinocchios_aba_for_one_secon
     print(f"arm3 native plant FMU vs Pinocchio aba, 1 s: position {err[0:3].max():.1e} m, "
           f"joints {err[7:7 + n].max():.1e} rad, rates {err[7 + n:].max():.1e}")
     assert err[0:3].max() < 1e-11 and err[7:].max() < 1e-10, err  # measured: 1e-14
+
+
+def test_uavarm_build_writes_the_ssp_for_hover_when_the_arm_cannot_take_the_towers_tilt(capsys):
+    from uavarm.cosim.cli import _ssp_scenario_for
+
+    arm = load_arm(example("arm3"))
+    assert _ssp_scenario_for(arm, "arm3.urdf") == {}
+    stiff = dataclasses.replace(arm, joints=tuple(
+        dataclasses.replace(j, lower=-0.02, upper=0.02) for j in arm.joints))
+    assert _ssp_scenario_for(stiff, "stiff.urdf") == {"scenario": "hover"}
+    out = capsys.readouterr().out
+    assert out.startswith("stiff.urdf: the SSP flies hover: scenario 'tower'") and "binds" in out, out

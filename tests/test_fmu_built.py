@@ -231,6 +231,7 @@ def test_cli_runs_from_any_directory(tmp_path):
         assert validate_fmu(str(fmu)) == []
 
 
+@pytest.mark.long  # two FMU builds in a fresh process, about a minute: the long profile
 def test_a_fresh_process_builds_the_plant_then_the_controller(tmp_path):
     """The order `uavarm build` uses, in a process that imported no core before: the plant's
     build must leave nothing that the controller's trace picks up (one copy of the core)."""

@@ -7,6 +7,7 @@ axes, the same as xi.
 """
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
@@ -282,9 +283,10 @@ def test_default_arm_at_rest_hangs_in_free_fall():
     np.testing.assert_allclose(a, [0.0, 0.0, -G, 0.0, 0.0, 0.0, 0.0, 0.0], atol=1e-12)
 
 
-def test_non_unit_axis_is_refused():
+@pytest.mark.parametrize("axis", [[1.0, 0.1, 0.0], [math.nan, 0.0, 0.0]])
+def test_non_unit_axis_is_refused(axis):
     c = arm_chain(ModelParams())
-    bad = Link(c.links[0].offset, np.array([1.0, 0.1, 0.0]), c.links[0].mass, c.links[0].com,
+    bad = Link(c.links[0].offset, np.array(axis), c.links[0].mass, c.links[0].com,
                c.links[0].inertia, "bad")
     chain = Chain(c.body_mass, c.body_inertia, (bad,) + c.links[1:], c.tool)
     with pytest.raises(FastDynamicsError, match="not a unit"):

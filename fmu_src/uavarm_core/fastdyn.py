@@ -346,7 +346,7 @@ class ChainConstants:
         self.axis, self.K, self.K2, self.offset, self.offset_x = [], [], [], [], []
         for i, link in enumerate(chain.links):
             a = np.asarray(link.axis, dtype=float)
-            if a.shape != (3,) or abs(float(np.linalg.norm(a)) - 1.0) > _AXIS_UNIT_TOL:
+            if a.shape != (3,) or not abs(float(np.linalg.norm(a)) - 1.0) <= _AXIS_UNIT_TOL:  # NaN too
                 raise FastDynamicsError(
                     f"link {i + 1} ({link.name or 'unnamed'}): axis {a.tolist()} is not a unit "
                     f"3-vector; give the joint axis normalised"

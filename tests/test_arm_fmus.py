@@ -122,6 +122,7 @@ def _pinocchio_rk4(path, x0, tau_of, h, steps):
     return x
 
 
+@pytest.mark.long  # arm4's kernels traced and compiled (15 s); the FMU of arm3 is held against aba in the default run
 def test_the_plant_of_a_four_joint_urdf_arm_integrates_as_pinocchios_aba_for_one_second():
     path = example("arm4")
     arm = load_arm(path)

@@ -372,6 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "(docs/arms.md); default: the kit's roll-tilt wrist")
     b.add_argument("--tool", metavar="LINK", default=None,
                    help="the URDF's tool link, where its tree has several leaves")
+    b.add_argument("--dist", default=argparse.SUPPRESS,
+                   help="folder for the FMUs, as uavarm's own --dist (either place works)")
     sub.add_parser("list", help="list the scenarios")
     r = sub.add_parser("run", help="run a scenario through the FMUs")
     r.add_argument("scenario")

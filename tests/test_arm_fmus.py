@@ -179,7 +179,8 @@ def test_uavarm_build_refuses_a_bad_urdf_in_one_line_naming_the_file(case, tmp_p
     text, what = BAD[case]
     path = tmp_path / f"{case}.urdf"
     path.write_text(text)
-    r = subprocess.run([sys.executable, "-m", "uavarm.cosim", "--dist", str(tmp_path / "dist"), "build", "--arm", str(path)],
+    # --dist after the command, as the issue writes it (before it works as for every command)
+    r = subprocess.run([sys.executable, "-m", "uavarm.cosim", "build", "--arm", str(path), "--dist", str(tmp_path / "dist")],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 1
     lines = r.stderr.strip().splitlines()

@@ -527,3 +527,24 @@ def test_uavarm_build_writes_the_ssp_for_hover_when_the_arm_cannot_take_the_towe
     assert _ssp_scenario_for(stiff, "stiff.urdf") == {"scenario": "hover"}
     out = capsys.readouterr().out
     assert out.startswith("stiff.urdf: the SSP flies hover: scenario 'tower'") and "binds" in out, out
+
+
+def test_a_sweep_takes_a_urdf_arms_parameters_and_runs_its_fmus(arm3_native, tmp_path):
+    """``uavarm sweep --dist`` of a URDF arm's FMUs: its per-joint parameters can be varied, the
+    default arm's cannot, the core engine (the default arm) is refused, and a sample runs."""
+    from uavarm.cosim.scenarios import fmu_arm
+    from uavarm.cosim.sweep.study import Sample, Study, SweepError
+    from uavarm.cosim.sweep.worker import evaluate_sample
+
+    arm, folder = arm3_native
+    assert fmu_arm(folder / "UAVARMPlant.fmu") == arm
+    study = Study("hover", {"plant.arm.friction.q2": "uniform:0.005:0.02"}, samples=1, t_end=5.05,
+                  out=str(tmp_path))
+    study.validate(arm)
+    with pytest.raises(SweepError, match=r"no parameter 'arm.l1'; plant has arm\.friction\.q1"):
+        Study("hover", {"plant.arm.l1": "uniform:0.1:0.2"}, samples=1).validate(arm)
+    with pytest.raises(SweepError, match="--engine core flies the kit's default arm"):
+        Study("hover", {"plant.arm.friction.q2": "uniform:0.005:0.02"}, samples=1, engine="core").validate(arm)
+    row = evaluate_sample(study, Sample(0, 1, {"plant.arm.friction.q2": 0.015}), dist=folder)
+    assert row["status"] == "ok", row
+    assert row["pos_rmse"] < 1e-3

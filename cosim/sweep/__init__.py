@@ -197,7 +197,12 @@ def run_sweep(study: Study, *, dist: Optional[Path] = None, resume: bool = False
     SweepResult
         Also after Ctrl-C (``interrupted``): every row completed by then is in ``samples.csv``.
     """
-    study.validate()
+    arm = None
+    if dist is not None and (Path(dist) / "UAVARMPlant.fmu").is_file():
+        from ..scenarios import fmu_arm
+
+        arm = fmu_arm(Path(dist) / "UAVARMPlant.fmu")  # a URDF arm's FMUs have its parameters
+    study.validate(arm)
     _require_dask()
     from distributed import Client, as_completed
 

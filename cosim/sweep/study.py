@@ -161,15 +161,18 @@ def parse_distribution(text: str, name: str = "--vary") -> Uniform | Normal | Ch
                      f"grid:LO:HI:N")
 
 
-def _known_parameters() -> dict[str, set]:
-    """Settable parameter names of each FMU instance (they are the core's dataclass names)."""
-    from uavarm.core.controller import ControllerParams
-    from uavarm.core.params import PlantParams
+def _known_parameters(arm=None) -> dict[str, set]:
+    """Settable parameter names of each FMU instance (they are the core's dataclass names), for
+    the FMUs of ``arm`` (``uavarm build --arm``; default the kit's arm)."""
+    from uavarm.core.arm import PAPER_ARM
+    from uavarm.core.controller import controller_params_class
+    from uavarm.core.params import model_classes
     from uavarm.core.paramtools import iter_params
     from uavarm.core.reference import ReferenceParams
 
-    return {"plant": {p.name for p in iter_params(PlantParams())},
-            "controller": {p.name for p in iter_params(ControllerParams())},
+    arm = PAPER_ARM if arm is None else arm
+    return {"plant": {p.name for p in iter_params(model_classes(arm).PlantParams())},
+            "controller": {p.name for p in iter_params(controller_params_class(arm)())},
             "reference": {p.name for p in iter_params(ReferenceParams())}}
 
 
@@ -186,10 +189,10 @@ def parameter_label(name: str) -> str:
     return f"{name} [{unit}]" if unit and unit != "1" else name
 
 
-def check_parameter_name(name: str) -> None:
-    """Refuse a ``--vary`` name that no FMU has, as ``--set`` would (with a hint)."""
+def check_parameter_name(name: str, arm=None) -> None:
+    """Refuse a ``--vary`` name that no FMU (of ``arm``) has, as ``--set`` would (with a hint)."""
     inst, _, param = name.partition(".")
-    known = _known_parameters()
+    known = _known_parameters(arm)
     if inst not in known or not param:
         raise SweepError(f"--vary {name}: expected FMU.PARAM with FMU in {list(FMU_INSTANCES)}, "
                          "e.g. plant.payload.m")
@@ -268,8 +271,9 @@ class Study:
 
     # -- checks --------------------------------------------------------------------------------
 
-    def validate(self) -> None:
-        """Raise :class:`SweepError` for anything that would make the study fail."""
+    def validate(self, arm=None) -> None:
+        """Raise :class:`SweepError` for anything that would make the study fail; ``arm``: the
+        arm of the FMUs it runs (``uavarm build --arm``; default the kit's)."""
         from uavarm.core.reference import SCENARIO_BY_NAME
 
         from ..scenarios import MODES
@@ -305,8 +309,11 @@ class Study:
         if self.pool is not None and self.scheduler is not None:
             raise SweepError("--pool is for a local cluster; the workers of an existing cluster (--scheduler) "
                              "run as they were started (dask worker --nthreads)")
+        if arm is not None and not arm.is_paper and self.engine == "core":
+            raise SweepError(f"--engine core flies the kit's default arm; the FMUs are for the URDF arm "
+                             f"{arm.name}: sweep them with --engine fmu")
         for name, text in self.vary.items():
-            check_parameter_name(name)
+            check_parameter_name(name, arm)
             parse_distribution(text, name)
         if self.pass_ is not None:
             parse_pass(self.pass_)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import pickle
 import shutil
 import subprocess
 import sys
@@ -548,3 +549,20 @@ def test_a_sweep_takes_a_urdf_arms_parameters_and_runs_its_fmus(arm3_native, tmp
     row = evaluate_sample(study, Sample(0, 1, {"plant.arm.friction.q2": 0.015}), dist=folder)
     assert row["status"] == "ok", row
     assert row["pos_rmse"] < 1e-3
+
+
+def test_a_urdf_arms_parameter_trees_pickle_into_another_process():
+    """The arm's parameter classes have the same names in every process that reads the arm (a
+    sweep's workers): a tree pickled here loads there."""
+    from uavarm.core.controller import controller_params_class
+
+    arm = load_arm(example("arm3"))
+    tree = controller_params_class(arm)()
+    tree.posture.kp = 31.0
+    code = ("import pickle, sys\nfrom uavarm.core.controller import controller_params_class\n"
+            "from uavarm.core.urdf import example, load_arm\n"
+            "controller_params_class(load_arm(example('arm3')))\n"
+            "t = pickle.loads(sys.stdin.buffer.read())\nprint(type(t).__name__, t.posture.kp)")
+    r = subprocess.run([sys.executable, "-c", code], input=pickle.dumps(tree), capture_output=True, timeout=120)
+    assert r.returncode == 0, r.stderr.decode()
+    assert r.stdout.decode().split() == [type(tree).__name__, "31.0"]

@@ -130,14 +130,14 @@ def controller_params_class(arm: Arm = PAPER_ARM) -> type:
     ``posture.q1..qn`` [rad] (default ``arm.neutral()``)."""
     if arm.is_paper:
         return ControllerParams
-    from .params import _register
+    from .params import _classes_name, _register
 
     keys = [f"q{k}" for k in range(1, arm.n + 1)]
     fields = [(f.name, f.type, param(f.default, f.metadata["unit"], f.metadata["description"]))
               for f in _fields_of(PostureGains)]
     fields += [(k, float, param(float(q0), "rad", f"neutral posture of {joint_label(arm, i)}"))
                for i, (k, q0) in enumerate(zip(keys, arm.neutral()), 1)]
-    posture = _register(make_dataclass(f"PostureGains_{abs(hash(arm)):x}", fields,
+    posture = _register(make_dataclass(_classes_name(arm, "PostureGains"), fields,
                                        namespace={"__doc__": PostureGains.__doc__}))
     own = [("mode", int, param(0, "1", "control law: 0 = coordinated, 1 = paper, 2 = decoupled "
                                        "(1 and 2: the roll-tilt wrist only)")),
@@ -146,7 +146,7 @@ def controller_params_class(arm: Arm = PAPER_ARM) -> type:
            ("paper", PaperGains, group(PaperGains)),
            ("decoupled", DecoupledGains, group(DecoupledGains)),
            ("limits", ControllerLimits, group(ControllerLimits))]
-    cls = make_dataclass(f"ControllerParams_{abs(hash(arm)):x}", own, bases=(model_classes(arm).ModelParams,),
+    cls = make_dataclass(_classes_name(arm, "ControllerParams"), own, bases=(model_classes(arm).ModelParams,),
                          namespace={"__doc__": ControllerParams.__doc__})
     return _register(cls)
 

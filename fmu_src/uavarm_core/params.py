@@ -250,7 +250,11 @@ def joint_label(arm: Arm, k: int) -> str:
 
 
 def _classes_name(arm: Arm, base: str) -> str:
-    return f"{base}_{abs(hash(arm)):x}"
+    """``<base>_<digest of the arm>``: the same name in every process that reads the same arm
+    (Python's ``hash`` of a string is not: it is salted per process)."""
+    import hashlib
+
+    return f"{base}_{hashlib.sha256(arm._key().encode('utf-8')).hexdigest()[:16]}"
 
 
 def _register(cls, module=__name__):

@@ -206,26 +206,25 @@ class LoggedSlave:
         fn.argtypes, fn.restype = None, c_int
         return fn, c_void_p(self.fmu.component)
 
+    def _values_call(self, name: str):
+        """``name(c, vr, n, values)`` (fmi2GetReal, fmi2SetReal), raising FMICallException above
+        fmi2Warning."""
+        (raw, inst), size = self._raw_function(name), _Sizes()
+
+        def call(c, vr, n, values):
+            status = raw(inst, vr, size[n], values)
+            if status > 1:
+                raise FMICallException(name, status)
+        return call
+
     @property
     def get_real_fn(self):
         """``fmi2GetReal(c, vr, n, values)``, raising FMICallException above fmi2Warning."""
-        (raw, inst), size = self._raw_function("fmi2GetReal"), _Sizes()
-
-        def get(c, vr, n, values):
-            status = raw(inst, vr, size[n], values)
-            if status > 1:
-                raise FMICallException("fmi2GetReal", status)
-        return get
+        return self._values_call("fmi2GetReal")
 
     @property
     def set_real_fn(self):
-        (raw, inst), size = self._raw_function("fmi2SetReal"), _Sizes()
-
-        def set_(c, vr, n, values):
-            status = raw(inst, vr, size[n], values)
-            if status > 1:
-                raise FMICallException("fmi2SetReal", status)
-        return set_
+        return self._values_call("fmi2SetReal")
 
     @property
     def do_step_fn(self):

@@ -21,7 +21,7 @@ import numpy as np
 
 from uavarm.cosim.cli import fmu_folder
 from uavarm.cosim.master import Master
-from uavarm.cosim.metrics import ee_metrics
+from uavarm.cosim.metrics import ee_metrics, estimate_metrics
 from uavarm.cosim.scenarios import scenario_run
 from uavarm.cosim.sensing import PRESETS
 
@@ -43,11 +43,7 @@ def run_case(dist: Path, scenario: str, sensors: str, rate: float | None = None)
         if window[1] > window[0]:
             out.update(ee_metrics(data, window, 10.0))
             if "estimator.p.x" in data.dtype.names:
-                t = data["time"]
-                m = (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
-                err = np.linalg.norm(np.column_stack([data[f"estimator.p.{k}"] - data[f"plant.p.{k}"]
-                                                      for k in "xyz"])[m], axis=1)
-                out["est_p_rmse"] = float(np.sqrt(np.mean(err ** 2)))
+                out["est_p_rmse"] = estimate_metrics(data, window)["p_rmse"]
     return out
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from uavarm.cosim.master import Master
-from uavarm.cosim.metrics import ee_metrics
+from uavarm.cosim.metrics import attitude_error, ee_metrics, estimate_metrics
 from uavarm.cosim.scenarios import SENSING_FILES, ScenarioError, scenario_run
 from uavarm.cosim.sensing import PRESETS
 
@@ -69,6 +69,44 @@ def test_lab_circle_meets_the_requirement(native):
     est = np.linalg.norm(np.column_stack([res.data[f"estimator.p.{k}"] - res.data[f"plant.p.{k}"] for k in "xyz"]),
                          axis=1)[w]
     assert 0.0 < est.max() < 2e-3
+    # and the filter is consistent in the loop: the mean NEES of its nine position, velocity and
+    # attitude error states is near 9 (8.6 measured; samples 10 ms apart are far from independent,
+    # hence the wide band), each state's term near 1
+    e = estimate_metrics(res.data, sr.window)
+    assert 6.0 < e["nees"] < 13.5, e
+    assert all(0.5 < e[f"nees.{s}.{k}"] < 2.0 for s in ("p", "v", "att") for k in "xyz"), e
+
+
+def test_a_filter_that_trusts_the_motion_capture_more_tracks_better(native):
+    """docs/sensing.md, "Tuning the filter for the loop": the estimator told ten times the
+    accelerometer noise the sensors make takes a third off the EE error on circle (0.95 to 0.63
+    mm), with a larger estimation error and an under-confident filter."""
+    runs = {}
+    for factor in (1.0, 10.0):
+        sr, res = run(native, "circle", overrides=[f"estimator.imu.acc.noise_density={factor * 2e-3}"])
+        assert res.ok, res.error
+        runs[factor] = ee_metrics(res.data, sr.window), estimate_metrics(res.data, sr.window)
+    (ee1, est1), (ee10, est10) = runs[1.0], runs[10.0]
+    assert ee10["pos_rmse"] < 0.75 * ee1["pos_rmse"]
+    assert est10["p_rmse"] > 1.3 * est1["p_rmse"] and est10["v_rmse"] > 2.0 * est1["v_rmse"]
+    assert est10["nees"] < 0.8 * est1["nees"]
+
+
+def test_the_attitude_error_is_the_body_frame_rotation_vector():
+    """q_true = q_est (x) Exp(delta), with scipy's rotations as the oracle."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(4)
+    est = Rotation.random(50, random_state=5)
+    axis = rng.normal(size=(50, 3))
+    angle = np.array([0.0, 1e-9, 1e-4, 0.3, 2.0, 3.1, np.pi - 1e-6]).repeat(8)[:50]  # a rotation vector: < pi
+    delta = axis / np.linalg.norm(axis, axis=1, keepdims=True) * angle[:, None]
+    true = est * Rotation.from_rotvec(delta)
+    cols = {}
+    for name, r in (("estimator", est), ("plant", true)):
+        xyzw = r.as_quat() * rng.choice([-1.0, 1.0], size=(50, 1))  # either sign of a quaternion
+        cols.update({f"{name}.quat.{k}": xyzw[:, i] for k, i in zip("wxyz", (3, 0, 1, 2))})
+    np.testing.assert_allclose(attitude_error(cols), delta, rtol=0, atol=1e-12)
 
 
 def test_lab_tower_hold_meets_the_requirement(native):

@@ -1,6 +1,12 @@
-"""Which sensor limits the tracking with ``--sensors lab``: ``circle`` with each noise source of
-the lab preset removed in turn (in the sensors and in the estimator's model of them alike),
-through the FMUs under the kit's master. Prints the EE position RMSE and max over the window.
+"""What limits the tracking with ``--sensors lab``, through the FMUs under the kit's master, on
+``circle`` (docs/sensing.md, "What limits the lab preset"). Two tables:
+
+- each noise source of the lab preset removed in turn, in the sensors and in the estimator's
+  model of them alike: the EE position RMSE and max over the window;
+- the estimator told a larger accelerometer noise than the sensors make (a filter that trusts
+  the motion capture more), the sensors unchanged: the EE errors, the estimate's errors and the
+  filter's consistency in the loop (the mean NEES of its nine position, velocity and attitude
+  error states, 9 for a consistent filter).
 
     python benchmarks/sensing_ablation.py [--dist dist] [--fmus native] [--scenario circle]
 """
@@ -10,7 +16,7 @@ import argparse
 
 from uavarm.cosim.cli import fmu_folder
 from uavarm.cosim.master import Master
-from uavarm.cosim.metrics import ee_metrics
+from uavarm.cosim.metrics import ee_metrics, estimate_metrics
 from uavarm.cosim.scenarios import scenario_run
 
 
@@ -28,6 +34,19 @@ CASES = {
     "no encoder quantization": both("enc.cpr", 0),
 }
 
+# The estimator's accelerometer noise density, as multiples of the one the sensors make.
+TUNING_FACTORS = (1.0, 3.0, 10.0, 25.0, 50.0)
+TUNED = "imu.acc.noise_density"
+
+
+def run(dist, scenario: str, overrides: list[str]):
+    """``(metrics, estimate metrics)`` of one lab run, or ``(error, None)`` for a run that stopped."""
+    sr = scenario_run(scenario, dist, sensors="lab", overrides=overrides, output_interval=0.01)
+    res = Master(sr.config).run()
+    if not res.ok:
+        return res.error, None
+    return ee_metrics(res.data, sr.window), estimate_metrics(res.data, sr.window)
+
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -38,13 +57,26 @@ def main(argv=None) -> int:
     dist = fmu_folder(args.dist, args.fmus)
     print(f"| {args.scenario}, lab with | EE RMSE [mm] | EE max [mm] |\n|---|---|---|")
     for name, sets in CASES.items():
-        run = scenario_run(args.scenario, dist, sensors="lab", overrides=sets, output_interval=0.01)
-        res = Master(run.config).run()
-        if not res.ok:
-            print(f"| {name} | {res.error} | |")
+        m, _ = run(dist, args.scenario, sets)
+        if isinstance(m, str):
+            print(f"| {name} | {m} | |")
             continue
-        m = ee_metrics(res.data, run.window)
         print(f"| {name} | {m['pos_rmse'] * 1e3:.3f} | {m['pos_max'] * 1e3:.3f} |", flush=True)
+
+    from uavarm.core.paramtools import get_param
+    from uavarm.core.sensors import SensorParams
+
+    made = float(get_param(SensorParams(), TUNED))
+    print(f"\n| {args.scenario}, lab; estimator `{TUNED}` | EE RMSE [mm] | EE max [mm] | estimate p RMSE [mm] "
+          "| v RMSE [mm/s] | attitude RMSE [mrad] | NEES (9) |\n|---|---|---|---|---|---|---|")
+    for factor in TUNING_FACTORS:
+        m, e = run(dist, args.scenario, [f"estimator.{TUNED}={factor * made:g}"])
+        label = f"{factor:g} x the sensors' ({factor * made:g})"
+        if e is None:
+            print(f"| {label} | {m} | | | | | |")
+            continue
+        print(f"| {label} | {m['pos_rmse'] * 1e3:.3f} | {m['pos_max'] * 1e3:.3f} | {e['p_rmse'] * 1e3:.3f} | "
+              f"{e['v_rmse'] * 1e3:.2f} | {e['att_rmse'] * 1e3:.3f} | {e['nees']:.2f} |", flush=True)
     return 0
 
 

@@ -822,9 +822,9 @@ def test_fmusim_runs_it(forms, form, tmp_path):
 def test_fed_by_the_sensor_model_it_tracks_the_truth():
     """The sensor core (``SensorModel``, lab preset) samples the moving body, its outputs go to
     the estimator by name as the master connects them: the estimate tracks the truth to the
-    sensors' accuracy and its covariance covers the error. Skipped where the sensor core is not
-    there (a branch without it)."""
-    S = pytest.importorskip("uavarm.core.sensors")
+    sensors' accuracy and its covariance covers the error."""
+    import uavarm.core.sensors as S
+
     outs = [s[0] for s in S.sensor_output_signals(2)]
     assert outs == [s[0] for s in E.sensor_signals(2)]  # the interface: the same names, in order
     truth = Truth()

@@ -43,6 +43,7 @@ import time
 import uuid
 import warnings
 import xml.etree.ElementTree as ET
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Optional, Union
@@ -420,14 +421,16 @@ def build_all(out_dir: PathLike = DEFAULT_OUT, names: Optional[Iterable[str]] = 
         warnings.warn(f"native FMUs not built: {reason}; {NATIVE_SWITCH}=1 makes this an error",
                       NativeSkippedWarning, stacklevel=2)
         return built
-    for name in names:
-        fmu = build_native(name, Path(out_dir) / NATIVE_FOLDER, arm=arm)
-        if report is not None:
-            report(fmu)
-    for name in names:  # the FMI 3.0 FMUs of the same C
-        fmu = build_native(name, Path(out_dir) / FMI3_FOLDER, fmi_version=3, arm=arm)
-        if report is not None:
-            report(fmu)
+    # The sources are generated here, one FMU after the other; their compilers then run for all
+    # ten FMUs at once (the FMI 3.0 FMUs are of the same C), so that every core has one to run
+    # while another FMU's last platform compiles. Reported in order, each when it is written.
+    jobs = [_native_job(name, Path(out_dir) / folder, None, version, arm)
+            for folder, version in ((NATIVE_FOLDER, 2), (FMI3_FOLDER, 3)) for name in names]
+    with ThreadPoolExecutor(max_workers=max(1, os.cpu_count() or 1)) as pool:
+        for future in [pool.submit(job) for job in jobs]:
+            fmu = future.result()
+            if report is not None:
+                report(fmu)
     return built
 
 
@@ -660,6 +663,14 @@ def build_native(name: str, out_dir: PathLike, platforms: Optional[Iterable[str]
     BuildError
         The sources cannot be generated or do not compile (the message has the compiler's).
     """
+    return _native_job(name, out_dir, platforms, fmi_version, arm)()
+
+
+def _native_job(name: str, out_dir: PathLike, platforms: Optional[Iterable[str]], fmi_version: int,
+                arm) -> Callable[[], NativeBuilt]:
+    """:func:`build_native` in two steps: this generates the sources and the modelDescription
+    (Python, in the calling thread), and returns the step that compiles them and writes the FMU
+    (compilers in their own processes, so several of these may run at once in threads)."""
     from . import cgen, platforms as native_platforms
 
     start = time.perf_counter()
@@ -682,12 +693,23 @@ def build_native(name: str, out_dir: PathLike, platforms: Optional[Iterable[str]
         sources = cgen.model_sources(name, guid, build_id, fmi_version, arm)
         desc = native_platforms.BuildDescription(
             name, ("all.c",), tuple(sorted({str(Path(k).parent) for k in sources if k.endswith(".h")} - {"."})))
-        fmu = native_platforms.build_native_fmu(Path(out_dir) / f"{name}.fmu", xml, sources, desc, resources,
-                                                platforms=platforms, fmi_version=fmi_version)
+        n_variables = len(_spec_of(name, arm).variables)
     except BuildError:
         raise
     except Exception as exc:
         raise BuildError(f"native {name}: {type(exc).__name__}: {exc}") from exc
-    n_variables = len(_spec_of(name, arm).variables)
-    return NativeBuilt(name, fmu.path, guid, build_id, n_variables, fmu.platforms, fmu.skipped, fmu.sizes,
-                       time.perf_counter() - start)
+    generated = time.perf_counter() - start
+
+    def compile_and_write() -> NativeBuilt:
+        begin = time.perf_counter()
+        try:
+            fmu = native_platforms.build_native_fmu(Path(out_dir) / f"{name}.fmu", xml, sources, desc, resources,
+                                                    platforms=platforms, fmi_version=fmi_version)
+        except BuildError:
+            raise
+        except Exception as exc:
+            raise BuildError(f"native {name}: {type(exc).__name__}: {exc}") from exc
+        return NativeBuilt(name, fmu.path, guid, build_id, n_variables, fmu.platforms, fmu.skipped, fmu.sizes,
+                           generated + time.perf_counter() - begin)
+
+    return compile_and_write

@@ -196,15 +196,17 @@ def test_uavarm_build_refuses_a_bad_urdf_in_one_line_naming_the_file(case, tmp_p
 ROOT = Path(__file__).resolve().parents[1]
 TOOLS = ROOT.parent / "shared" / "tools"
 ARM_MODELS = ("UAVARMPlant", "UAVARMController")
+# The FMUs of the loop with sensing that depend on the arm (one encoder per joint), built for arm3.
+SENSING_MODELS = ("UAVARMSensors", "UAVARMEstimator")
 
 
 @pytest.fixture(scope="module")
 def native_arms(tmp_path_factory, dist):
     """``{name: (arm, folder)}``: for ``paper_arm`` and ``arm3``, the native FMI 2 plant and
     controller for linux64 (``build_native``, as ``uavarm build --arm`` builds them, one
-    platform), beside the session's default native Reference FMU (the reference does not
-    depend on the arm). The four builds run two at a time: one traces its kernels while
-    another's compiler runs."""
+    platform), and for arm3 the sensors and the estimator too, beside the session's default
+    native Reference FMU (the reference does not depend on the arm). The builds run two at a
+    time: one traces its kernels while another's compiler runs."""
     import shutil
     from concurrent.futures import ThreadPoolExecutor
 
@@ -222,7 +224,8 @@ def native_arms(tmp_path_factory, dist):
         shutil.copy(reference, out[name][1] / reference.name)
     with ThreadPoolExecutor(max_workers=2) as pool:
         jobs = [pool.submit(build_native, model, folder, platforms=["linux64"], arm=arm)
-                for arm, folder in out.values() for model in ARM_MODELS]
+                for name, (arm, folder) in out.items()
+                for model in ARM_MODELS + (SENSING_MODELS if name == "arm3" else ())]
         for job in jobs:
             job.result()
     return out
@@ -300,6 +303,27 @@ def test_the_native_fmus_of_arm3_hover_in_the_master_with_the_ee_on_the_referenc
     for k, joint in enumerate(arm.joints, 1):
         q = data[f"plant.q{k}"]
         assert np.all(np.isfinite(q)) and q.min() >= joint.lower and q.max() <= joint.upper, joint.name
+
+
+def test_the_native_fmus_of_arm3_fly_circle_on_the_estimate_with_lab_sensing(arm3_native):
+    """The loop of five FMUs for a URDF arm: its encoders and joint filters have the arm's three
+    joints, and the coordinated law tracks on the estimate (0.71 mm RMSE over the whole 5-20 s
+    window with `uavarm run circle --sensors lab`)."""
+    from uavarm.cosim.master import Master
+    from uavarm.cosim.metrics import ee_metrics, estimate_metrics
+    from uavarm.cosim.scenarios import scenario_run
+
+    arm, folder = arm3_native
+    sr = scenario_run("circle", folder, sensors="lab", t_end=8.0)
+    result = Master(sr.config).run()
+    assert result.error is None, result.error
+    data, window = result.data, (5.0, 8.0)
+    m = ee_metrics(data, window)
+    assert m["pos_rmse"] < 2e-3 and m["pos_max"] < 5e-3, m
+    assert estimate_metrics(data, window)["p_rmse"] < 1e-3
+    for k, joint in enumerate(arm.joints, 1):
+        err = data[f"estimator.q{k}"] - data[f"plant.q{k}"]
+        assert 0.0 < np.max(np.abs(err)) < 5e-3, joint.name  # a 4096-count encoder's step is 1.5 mrad
 
 
 _tool = external_tool  # fmu_helpers: $ENV, else the prebuilt tool beside the repository

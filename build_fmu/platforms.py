@@ -152,9 +152,10 @@ PLATFORMS: tuple[Platform, ...] = (
     Platform("linux64", "cc", ".so", ("-fPIC",),
              ("-shared", "-s", "-Wl,--no-undefined", "-Wl,-soname,{id}.so"), _ELF_LIBRARIES, "gcc"),
     # -static-libgcc: no libgcc_s_seh-1.dll beside the DLL. (all.c itself asks for mingw's C99
-    # printf and strtod, build_fmu/cgen.MINGW_STDIO.)
+    # printf and strtod, build_fmu/cgen.MINGW_STDIO.) --no-insert-timestamp: the PE header's
+    # link time would make every build's DLL differ.
     Platform("win64", "x86_64-w64-mingw32-gcc", ".dll", (),
-             ("-shared", "-s", "-static-libgcc", "-Wl,--no-undefined"),
+             ("-shared", "-s", "-static-libgcc", "-Wl,--no-undefined", "-Wl,--no-insert-timestamp"),
              frozenset({"kernel32.dll", "msvcrt.dll"}), "gcc-mingw-w64-x86-64"),
     Platform("aarch64-linux", "aarch64-linux-gnu-gcc", ".so", ("-fPIC",),
              ("-shared", "-s", "-Wl,--no-undefined", "-Wl,-soname,{id}.so"), _ELF_LIBRARIES, "gcc-aarch64-linux-gnu"),
@@ -281,17 +282,20 @@ def compile_binary(source_dir: PathLike, desc: BuildDescription, p: Platform, ou
                                  f"(Debian: apt-get install {p.apt_package})")
     if sanitize and p.name != "linux64":
         raise NativeCompileError(f"the sanitizer build is for linux64, not {p.name}")
-    source_dir = Path(source_dir)
+    # Absolute sources, and the output named relative to the folder the compiler runs in: the
+    # binary then does not depend on where the build ran (mingw's linker derives a DLL's image
+    # base from its output path), so the same sources give the same bytes.
+    source_dir, output = Path(source_dir).resolve(), Path(output).resolve()
     flags = [f for f in COMMON_FLAGS if warnings_as_errors or f != "-Werror"]
     args = [*command, *flags, f"-std={_STD_FLAG[desc.language]}", *p.flags,
             *(SANITIZER_FLAGS if sanitize else ()),
             f"-I{source_dir}", *(f"-I{source_dir / d}" for d in desc.include_directories),
             *(f"-D{n}={v}" if v else f"-D{n}" for n, v in desc.definitions),
             *(str(source_dir / f) for f in desc.source_files),
-            "-o", str(output),
+            "-o", output.name,
             *(f.replace("{id}", desc.model_identifier) for f in p.link_flags), "-lm"]
     try:
-        proc = subprocess.run(args, capture_output=True, text=True, timeout=timeout)
+        proc = subprocess.run(args, capture_output=True, text=True, timeout=timeout, cwd=output.parent)
     except (OSError, subprocess.TimeoutExpired) as exc:
         raise NativeCompileError(f"{p.name}: cannot run {command[0]}: {exc}") from exc
     if proc.returncode != 0:

@@ -286,6 +286,18 @@ def test_the_guid_follows_the_content_and_a_missing_cross_compiler_skips_its_pla
     assert len(guids) == len(native) == len(FMU_NAMES)
 
 
+def test_a_native_build_is_reproducible_byte_for_byte(native, tmp_path, monkeypatch):
+    """The same kit builds the same FMU, every platform's binary included, wherever the build
+    runs: built again from another folder, the sensor FMU equals the session's to the byte (the
+    archive's dates are fixed, and mingw's DLL has no link time and an image base that does
+    not depend on the temporary folder)."""
+    from uavarm.build.build import build_native
+
+    monkeypatch.chdir(tmp_path)
+    again = build_native("UAVARMSensors", tmp_path / "again")
+    assert again.path.read_bytes() == native["UAVARMSensors"].read_bytes()
+
+
 def test_the_native_ssp_holds_the_native_fmus_and_validates(native_dir, native, tmp_path):
     import io
     import xml.etree.ElementTree as ET

@@ -473,7 +473,8 @@ def smooth_depth(x, eps):
     (``x = -inf``, or ``-1e300`` in a kernel) gives 0 and 0, never NaN."""
     r = sqrt(x * x + eps * eps)
     pos = x > 0.0
-    d = select(pos, 0.5 * (x + r), (0.5 * eps * eps) / select(pos, 1.0, r - x))
+    # each branch's operands are finite where it is not selected (-inf + inf would be NaN)
+    d = select(pos, 0.5 * (select(pos, x, 0.0) + select(pos, r, 0.0)), (0.5 * eps * eps) / select(pos, 1.0, r - x))
     return d, d / r
 
 

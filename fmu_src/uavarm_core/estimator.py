@@ -848,8 +848,9 @@ class Estimator:
         self._predict = self._chain or lib.bind("est_predict", noise=k["noise"])
         self._update = lib.bind("est_update", mocap=k["mocap"])
         self._outputs = lib.bind("est_outputs", noise=k["noise"])
-        self._jpredict = lib.bind("joint_predict", joint=k["joint"])
-        self._jupdate = lib.bind("joint_update", joint=k["joint"])
+        # The joint filters run their scalar code: about 20 operations each, a third of a bound
+        # kernel's call (the kernels, the native FMU's, are that code traced: the same bits).
+        self._sj2, self._r = k["joint"]
         self.output_names = output_names(self.n)
         self._enc_z = tuple(f"enc.q{k}" for k in range(1, self.n + 1))
         self.reset(0.0)
@@ -948,10 +949,9 @@ class Estimator:
         if dt < 0.0:
             raise EstimatorError(f"encoder sample stamped {stamp:.10g} s is older than the joint estimate "
                                  f"({self.t_joint:.10g} s)")
-        dt = [dt]
-        jp, ju = self._jpredict, self._jupdate
+        sj2, var = self._sj2, self._r
         for i in range(self.n):
-            r = ju(jp(joints[i], dt), (z[i],))
+            r = joint_update_rec(joint_predict_rec(joints[i], dt, sj2), z[i], var)
             if not (r[5] > 0.0 and math.isfinite(sum(r))):
                 raise EstimatorError(f"the filter of joint {i + 1} diverged at t = {stamp:.10g} s")
             joints[i] = r[:N_J]
@@ -1019,9 +1019,8 @@ class Estimator:
     def _output_from(self, nodes, joints, t_joint, innov, nis, used, t):
         tn, x, P, u = nodes[-1]
         body = self._outputs(x, u, [t - tn])
-        dt = [t - t_joint]
-        jp = self._jpredict
-        js = [jp(s, dt) for s in joints]
+        dt, sj2 = t - t_joint, self._sj2
+        js = [joint_predict_rec(s, dt, sj2) for s in joints]
         body += [s[0] for s in js]
         body += [s[1] for s in js]
         body += map(P.__getitem__, _DIAG)

@@ -2,7 +2,8 @@
 1 ms step under the kit's master, in microseconds and aba units, from one run.
 
 Each row is the thread CPU time of the stepping loop of ``circle`` per communication step, with
-each FMU's share, from the fastest of ``--repeat`` runs; the unit (Pinocchio's ``aba`` on the default arm) is timed beside every row
+each FMU's share, from the fastest of ``--repeat`` runs of each loop, the two loops taking
+turns; the unit (Pinocchio's ``aba`` on the default arm) is timed beside every row
 (``bench_fmu.Table``). Prints (asserts nothing); the issue asks for the five-FMU loop to cost at
 most twice the three-FMU loop.
 
@@ -27,24 +28,24 @@ from uavarm.cosim.master import Master  # noqa: E402
 from uavarm.cosim.scenarios import scenario_run  # noqa: E402
 
 
-def best_run(dist: Path, t_end: float, sensors: str, repeat: int):
-    """The run of ``circle`` with the least loop time of ``repeat``: on a shared machine the
-    fastest run is the one the least disturbed."""
-    best = None
+def best_runs(dist: Path, t_end: float, presets: tuple[str, ...], repeat: int) -> dict:
+    """``{preset: run}``, each the run of ``circle`` with the least loop time of ``repeat``. The
+    presets take turns (one run of each, ``repeat`` times), so that a slow spell of a shared
+    machine falls on both loops alike, and the fastest run of each is the least disturbed."""
+    best = {}
     for _ in range(repeat):
-        run = scenario_run("circle", dist, t_end=t_end, output_interval=0.01, sensors=sensors)
-        res = Master(run.config, clock=CLOCK).run()
-        if not res.ok:
-            raise RuntimeError(f"circle --sensors {sensors} failed: {res.error}")
-        if best is None or res.times.loop < best.times.loop:
-            best = res
+        for sensors in presets:
+            run = scenario_run("circle", dist, t_end=t_end, output_interval=0.01, sensors=sensors)
+            res = Master(run.config, clock=CLOCK).run()
+            if not res.ok:
+                raise RuntimeError(f"circle --sensors {sensors} failed: {res.error}")
+            if sensors not in best or res.times.loop < best[sensors].times.loop:
+                best[sensors] = res
     return best
 
 
-def loop_us(dist: Path, t_end: float, table: Table, sensors: str, repeat: int = 3) -> float:
-    """Add the loop's rows for one preset (the best of ``repeat`` runs); returns its
-    microseconds per step."""
-    res = best_run(dist, t_end, sensors, repeat)
+def loop_us(res, table: Table, sensors: str) -> float:
+    """Add the rows of one preset's run; returns its microseconds per step."""
     tm, n = res.times, res.times.steps
     reading = best_us(CLOCK, repeat=7) * 1e-6  # the clock readings' own cost, taken out
     calls = sum(t.calls for t in tm.fmus.values())
@@ -79,9 +80,9 @@ def main(argv=None) -> int:
         kinds = [("pythonfmu", dist)] + ([("native", dist / "native")] if (dist / "native").is_dir() else [])
         for kind, folder in kinds:
             table.kind = kind
-            three = loop_us(folder, args.t_end, table, "ideal", args.repeat)
-            five = loop_us(folder, args.t_end, table, "lab", args.repeat)
-            print(f"  [{kind}] five FMUs / three FMUs: {five / three:.2f} (the issue asks for at most 2)")
+            runs = best_runs(folder, args.t_end, ("ideal", "lab"), args.repeat)
+            three, five = (loop_us(runs[sensors], table, sensors) for sensors in ("ideal", "lab"))
+            print(f"  [{kind}] five FMUs / three FMUs: {five / three:.2f} (the requirement: at most 2)")
         print()
         print(table.markdown())
     return 0

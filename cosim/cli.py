@@ -128,6 +128,11 @@ def summary(name, mode, result, metrics, folder) -> str:
             f"  EE attitude error over {w[0]:g}-{w[1]:g} s: RMSE {math.degrees(metrics['att_rmse']):.4f} deg, "
             f"max {math.degrees(metrics['att_max']):.4f} deg",
         ]
+        est = metrics.get("estimate")
+        if est is not None:
+            lines.append(f"  estimate of the body over {w[0]:g}-{w[1]:g} s: RMSE {est['p_rmse'] * 1e3:.3f} mm, "
+                         f"{est['v_rmse'] * 1e3:.2f} mm/s, {est['att_rmse'] * 1e3:.3f} mrad; mean NEES "
+                         f"{est['nees']:.2f} (9 for a consistent filter)")
     if math.isfinite(metrics.get("thrust_peak", math.nan)):
         lines.append(
             f"  peak rotor thrust over the whole run {metrics['thrust_peak']:.2f} N of {metrics['f_max']:g} N "

@@ -46,6 +46,10 @@ def run_scenario(name, *, mode="coordinated", t_end=None, step=None, sets=(), ou
                  sensors="ideal", rates=None):
     """Run one scenario through the FMUs; returns (RunResult, metrics dict, output folder).
 
+    The metrics are :func:`~uavarm.cosim.metrics.ee_metrics` over the scenario's window and, for
+    a run with sensing, ``metrics["estimate"]``: the estimator's errors and consistency over the
+    same window (:func:`~uavarm.cosim.metrics.estimate_metrics`).
+
     The folder is ``<out>/<scenario>_<mode>``, with the sensing preset (other than ``ideal``),
     the rates and the overrides appended when there are any (so a run with ``--set`` never
     overwrites the nominal one). It is created only once the scenario is set up, so a refused
@@ -55,7 +59,7 @@ def run_scenario(name, *, mode="coordinated", t_end=None, step=None, sets=(), ou
     from uavarm.core.windows import measurement_window
 
     from .master import Master
-    from .metrics import ee_metrics
+    from .metrics import ee_metrics, estimate_metrics
     from .scenarios import scenario_run
 
     tags = ([] if sensors == "ideal" else [f"sensors={sensors}"]) + [f"rate.{k}={v:g}" for k, v in (rates or {}).items()]
@@ -80,6 +84,8 @@ def run_scenario(name, *, mode="coordinated", t_end=None, step=None, sets=(), ou
         if metrics["window"] is None:  # the thrust covers the whole run; errors need the window
             found = {k: v for k, v in found.items() if k.startswith("thrust")}
         metrics.update(found, f_max=f_max)
+        if metrics["window"] is not None and "estimator.p.x" in result.data.dtype.names:
+            metrics["estimate"] = estimate_metrics(result.data, metrics["window"])
     if plots and result.data.size > 1:
         from .plots import animate_run, plot_run
 

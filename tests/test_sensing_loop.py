@@ -177,6 +177,28 @@ def test_the_command_line_runs_a_preset_at_a_rate(native, tmp_path):
     assert bad.returncode != 0 and "not an integer multiple of the master's step" in bad.stderr
 
 
+def test_a_run_with_sensing_reports_the_estimate_beside_the_ee_errors(native, tmp_path):
+    """``uavarm run --sensors lab`` prints the estimator's errors and NEES over the window (what
+    a user tuning the filter reads, docs/sensing.md, "Tuning the filter for the loop"); a run
+    without sensing has no such line."""
+    from uavarm.cosim.cli import summary
+    from uavarm.cosim.runs import run_scenario
+
+    for sensors in ("lab", "ideal"):
+        result, metrics, folder = run_scenario("wrist", t_end=2.0, sensors=sensors, dist=native, plots=False,
+                                               quiet=True, out=tmp_path)
+        assert result.ok, result.error
+        text = summary("wrist", "coordinated", result, metrics, folder)
+        if sensors == "ideal":
+            assert "estimate" not in metrics and "estimate of the body" not in text
+            continue
+        e = metrics["estimate"]
+        assert e == estimate_metrics(result.data, (1.0, 2.0))
+        assert 0.0 < e["p_rmse"] < 1e-3 and 0.0 < e["att_rmse"] < 2e-3 and 3.0 < e["nees"] < 27.0
+        line = next(ln for ln in text.splitlines() if "estimate of the body over 1-2 s" in ln)
+        assert f"RMSE {e['p_rmse'] * 1e3:.3f} mm" in line and f"mean NEES {e['nees']:.2f}" in line
+
+
 def test_sweeps_take_the_sensing_parameters(native):
     from uavarm.cosim.sweep import Study, SweepError
 

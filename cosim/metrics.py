@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from uavarm.core.closed_loop import tracking_metrics
+from uavarm.core.windows import in_window
 
 _EE = ("ee.p.x", "ee.p.y", "ee.p.z", "ee.euler.phi", "ee.euler.theta", "ee.euler.psi",
        "rotor.f1", "rotor.f2", "rotor.f3", "rotor.f4")
@@ -25,12 +26,7 @@ def ee_metrics(data, window: tuple[float, float], f_max: float = 10.0) -> dict:
     return out
 
 
-def _window_mask(data, window: tuple[float, float]):
-    t = data["time"]
-    return (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
-
-
-def attitude_error(data, estimate: str = "estimator", truth: str = "plant"):
+def estimate_attitude_error(data, estimate: str = "estimator", truth: str = "plant"):
     """The estimate's attitude error as a rotation vector in the body frame, ``(n, 3)`` [rad]:
     ``delta`` with ``q_true = q_est (x) Exp(delta)``, the error state of the estimator's
     covariance (docs/estimator.md)."""
@@ -53,9 +49,9 @@ def estimate_metrics(data, window: tuple[float, float]) -> dict:
     consistent filter its expectation is 9 (whatever the correlations, since each term has
     expectation 1), and each term's mean is given too (``nees.p.x`` ... ``nees.att.z``).
     """
-    m = _window_mask(data, window)
+    m = in_window(data["time"], window)
     errors = {f"{s}.{k}": data[f"estimator.{s}.{k}"] - data[f"plant.{s}.{k}"] for s in ("p", "v") for k in "xyz"}
-    att = attitude_error(data)
+    att = estimate_attitude_error(data)
     errors.update({f"att.{k}": att[:, i] for i, k in enumerate("xyz")})
     out = {f"{s}_rmse": float(np.sqrt(np.mean(sum(errors[f"{s}.{k}"][m] ** 2 for k in "xyz"))))
            for s in ("p", "v", "att")}

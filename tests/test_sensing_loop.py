@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from uavarm.cosim.master import Master
-from uavarm.cosim.metrics import attitude_error, ee_metrics, estimate_metrics
+from uavarm.cosim.metrics import ee_metrics, estimate_attitude_error, estimate_metrics
 from uavarm.cosim.scenarios import SENSING_FILES, ScenarioError, scenario_run
 from uavarm.cosim.sensing import PRESETS
 
@@ -106,7 +106,7 @@ def test_the_attitude_error_is_the_body_frame_rotation_vector():
     for name, r in (("estimator", est), ("plant", true)):
         xyzw = r.as_quat() * rng.choice([-1.0, 1.0], size=(50, 1))  # either sign of a quaternion
         cols.update({f"{name}.quat.{k}": xyzw[:, i] for k, i in zip("wxyz", (3, 0, 1, 2))})
-    np.testing.assert_allclose(attitude_error(cols), delta, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(estimate_attitude_error(cols), delta, rtol=0, atol=1e-12)
 
 
 def test_lab_tower_hold_meets_the_requirement(native):

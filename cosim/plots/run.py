@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from uavarm.core.windows import in_window
+
 from .common import (_LIMIT_ALIASES, DEFAULT_LIMITS, DPI, EULER, XYZ, PlotOptionError, _Columns, _cube, _figure,
                      _merge_options, _set_equal_3d)
 from .geometry import attitude_error
@@ -41,14 +43,9 @@ def _finish_time_axes(axes, t: np.ndarray) -> None:
     axes[-1].set_xlabel("time [s]")
 
 
-def _window_mask(t: np.ndarray, window) -> np.ndarray:
-    """Samples inside ``window`` (the same closed interval the run summary measures over)."""
-    return (t >= window[0] - 1e-9) & (t <= window[1] + 1e-9)
-
-
 def _stats(t: np.ndarray, y: np.ndarray, unit: str, window) -> str:
     """RMS and max of |y| over the measurement window (the whole run without one)."""
-    m = np.isfinite(y) & (_window_mask(t, window) if window is not None else True)
+    m = np.isfinite(y) & (in_window(t, window) if window is not None else True)
     if not np.any(m):
         return ""
     since = f"{window[0]:g}-{window[1]:g} s" if window is not None else "whole run"

@@ -23,6 +23,7 @@ from .reference import (REF_OUTPUTS, WAYPOINT_HOLD, RefSample, ReferenceGenerato
                         get_scenario)
 from .rotation import euler_to_rot, so3_log
 from .signals import DIAGNOSTIC_NAMES, REF_NAMES, arm_signals
+from .windows import in_window
 from .windows import measurement_window  # noqa: F401 (its old place, which the tests import)
 
 # Where the controller's reference inputs and the plant's disturbances sit in the reference
@@ -215,7 +216,7 @@ def tracking_metrics(res: dict, t_from: float = 5.0, t_to: float | None = None,
                      f_max: float = 10.0) -> dict:
     """EE position and attitude RMSE and max over ``[t_from, t_to]``, peak rotor thrust."""
     t = res["time"]
-    mask = (t >= t_from - 1e-9) & (t <= (t[-1] if t_to is None else t_to) + 1e-9)
+    mask = in_window(t, (t_from, t[-1] if t_to is None else t_to))
     pE = np.column_stack([res["ee.p.x"], res["ee.p.y"], res["ee.p.z"]])
     eE = np.column_stack([res["ee.euler.phi"], res["ee.euler.theta"], res["ee.euler.psi"]])
     dp = np.linalg.norm(pE - res["ref.p"], axis=1)[mask]

@@ -21,3 +21,14 @@ def measurement_window(scenario: str | int, t_end: float) -> tuple[float, float]
         rp = ReferenceParams()
         return (rp.step.t0 + rp.step.T + 3.0, t_end)
     return (sc.t_measure, t_end)
+
+
+# Samples this close to a window's ends belong to it (the times are sums of steps).
+WINDOW_SLACK = 1e-9
+
+
+def in_window(t, window: tuple[float, float]):
+    """The samples of the times ``t`` (an array [s]) inside ``window = (t_from, t_to)``, a
+    closed interval with :data:`WINDOW_SLACK` at each end: the one window test of the
+    metrics, the run summary and the plots."""
+    return (t >= window[0] - WINDOW_SLACK) & (t <= window[1] + WINDOW_SLACK)

@@ -31,7 +31,7 @@ import sys
 from pathlib import Path
 from typing import Callable, Mapping
 
-from uavarm.core.codegen import c_array, c_string
+from uavarm.core.codegen import c_array, c_double, c_string
 
 __all__ = ["HAND_FILES", "KERNEL_PREFIX", "MODELS", "NATIVE_DIR", "model_sources"]
 
@@ -69,16 +69,6 @@ MODELS = tuple(HAND_FILES)
 # ---------------------------------------------------------------------------------------------
 # C text helpers
 # ---------------------------------------------------------------------------------------------
-
-def c_double(x: float) -> str:
-    """The exact double ``x`` as C source (hexadecimal; INFINITY / NAN by name)."""
-    x = float(x)
-    if math.isnan(x):
-        return "NAN"
-    if math.isinf(x):
-        return "INFINITY" if x > 0 else "(-INFINITY)"
-    return x.hex() if math.copysign(1.0, x) > 0 else f"(-{(-x).hex()})"
-
 
 def kernel_c(src) -> str:
     """The C of a ``codegen.KernelSource`` under its prefixed name."""

@@ -67,7 +67,8 @@ from . import scalar
 __all__ = [
     "C_FLAGS", "CFunction", "CodegenError", "FoldedSlot", "KernelLibrary", "KernelSource", "LibraryCache",
     "StructureError", "Sym", "Tracer",
-    "backend_choice", "c_array", "c_string", "cache_dir", "find_compiler", "folded_table", "load_bundle", "shipped_bundle", "write_bundle",
+    "backend_choice", "c_array", "c_double", "c_string", "cache_dir", "find_compiler", "folded_table", "load_bundle",
+    "shipped_bundle", "write_bundle",
 ]
 
 # Inlined single-use subexpressions nest at most this deep in the Python text before being
@@ -600,12 +601,22 @@ def _py_literal(x: float) -> str:
     return repr(x) if not math.copysign(1.0, x) < 0.0 else f"({x!r})"
 
 
-def _c_literal(x: float) -> str:
+def c_double(x: float) -> str:
+    """The exact double ``x`` as C source: hexadecimal, whatever the C library's decimal
+    parsing (a negative one, -0.0 too, in parentheses); ``INFINITY`` and ``NAN`` by name."""
     x = float(x)
-    if not math.isfinite(x):
+    if math.isnan(x):
+        return "NAN"
+    if math.isinf(x):
+        return "INFINITY" if x > 0 else "(-INFINITY)"
+    return x.hex() if math.copysign(1.0, x) > 0 else f"(-{(-x).hex()})"
+
+
+def _c_literal(x: float) -> str:
+    """A kernel's constant: :func:`c_double` of a finite ``x`` (a kernel has no non-finite one)."""
+    if not math.isfinite(float(x)):
         raise CodegenError(f"cannot emit the non-finite constant {x!r}")
-    # Hexadecimal: the exact double, whatever the C library's decimal parsing.
-    return x.hex() if not math.copysign(1.0, x) < 0.0 else f"(-{(-x).hex()})"
+    return c_double(x)
 
 
 def c_string(s: str) -> str:

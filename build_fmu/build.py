@@ -32,6 +32,7 @@ pythonfmu twin's, through the same :func:`finalize_model_description`
 from __future__ import annotations
 
 import ast
+import contextlib
 import hashlib
 import importlib
 import importlib.resources
@@ -146,6 +147,18 @@ _BUNDLED = {"uavarm_core", "uavarm_boot", "pythonfmu"}
 
 class BuildError(RuntimeError):
     """An FMU could not be built; the message names the FMU and the reason."""
+
+
+@contextlib.contextmanager
+def _building(what: str):
+    """Any exception of the block as a :class:`BuildError` ``"<what>: <type>: <message>"``
+    (a BuildError passes as it is)."""
+    try:
+        yield
+    except BuildError:
+        raise
+    except Exception as exc:
+        raise BuildError(f"{what}: {type(exc).__name__}: {exc}") from exc
 
 
 class PythonKernelsWarning(UserWarning):
@@ -325,7 +338,7 @@ def build_one(name: str, out_dir: PathLike = DEFAULT_OUT, arm=None) -> BuiltFmu:
     version = kit_version()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    try:
+    with _building(name):
         with tempfile.TemporaryDirectory(prefix=f"uavarm_build_{name}_") as tmp:
             tmp = Path(tmp)
             staged_script, staged_core, staged_boot = _stage_sources(tmp / "src", script)
@@ -362,10 +375,6 @@ def build_one(name: str, out_dir: PathLike = DEFAULT_OUT, arm=None) -> BuiltFmu:
             target = out_dir / f"{name}.fmu"
             shutil.move(str(raw), str(target))
             target.chmod(0o644)  # the temporary file's 0600 would keep other users out
-    except BuildError:
-        raise
-    except Exception as exc:
-        raise BuildError(f"{name}: {type(exc).__name__}: {exc}") from exc
     if kernel_note:
         warnings.warn(f"{name}: {kernel_note}", PythonKernelsWarning, stacklevel=2)
     return BuiltFmu(name, target.resolve(), build_id, len(spec.variables), time.perf_counter() - start,
@@ -675,7 +684,7 @@ def _native_job(name: str, out_dir: PathLike, platforms: Optional[Iterable[str]]
 
     start = time.perf_counter()
     version = kit_version()
-    try:
+    with _building(f"native {name}"):
         resources = _native_resources(name, arm)
         if fmi_version not in (2, 3):
             raise BuildError(f"fmi_version {fmi_version!r}: 2 or 3")
@@ -694,21 +703,13 @@ def _native_job(name: str, out_dir: PathLike, platforms: Optional[Iterable[str]]
         desc = native_platforms.BuildDescription(
             name, ("all.c",), tuple(sorted({str(Path(k).parent) for k in sources if k.endswith(".h")} - {"."})))
         n_variables = len(_spec_of(name, arm).variables)
-    except BuildError:
-        raise
-    except Exception as exc:
-        raise BuildError(f"native {name}: {type(exc).__name__}: {exc}") from exc
     generated = time.perf_counter() - start
 
     def compile_and_write() -> NativeBuilt:
         begin = time.perf_counter()
-        try:
+        with _building(f"native {name}"):
             fmu = native_platforms.build_native_fmu(Path(out_dir) / f"{name}.fmu", xml, sources, desc, resources,
                                                     platforms=platforms, fmi_version=fmi_version)
-        except BuildError:
-            raise
-        except Exception as exc:
-            raise BuildError(f"native {name}: {type(exc).__name__}: {exc}") from exc
         return NativeBuilt(name, fmu.path, guid, build_id, n_variables, fmu.platforms, fmu.skipped, fmu.sizes,
                            generated + time.perf_counter() - begin)
 

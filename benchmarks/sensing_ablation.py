@@ -14,10 +14,9 @@ from __future__ import annotations
 
 import argparse
 
+from sensing_results import run_case  # this folder's (a benchmark runs as a script of it)
+
 from uavarm.cosim.cli import fmu_folder
-from uavarm.cosim.master import Master
-from uavarm.cosim.metrics import ee_metrics, estimate_metrics
-from uavarm.cosim.scenarios import scenario_run
 
 
 def both(name: str, value) -> list[str]:
@@ -39,15 +38,6 @@ TUNING_FACTORS = (1.0, 3.0, 10.0, 25.0, 50.0)
 TUNED = "imu.acc.noise_density"
 
 
-def run(dist, scenario: str, overrides: list[str]):
-    """``(metrics, estimate metrics)`` of one lab run, or ``(error, None)`` for a run that stopped."""
-    sr = scenario_run(scenario, dist, sensors="lab", overrides=overrides, output_interval=0.01)
-    res = Master(sr.config).run()
-    if not res.ok:
-        return res.error, None
-    return ee_metrics(res.data, sr.window), estimate_metrics(res.data, sr.window)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dist", default="dist")
@@ -57,9 +47,9 @@ def main(argv=None) -> int:
     dist = fmu_folder(args.dist, args.fmus)
     print(f"| {args.scenario}, lab with | EE RMSE [mm] | EE max [mm] |\n|---|---|---|")
     for name, sets in CASES.items():
-        m, _ = run(dist, args.scenario, sets)
-        if isinstance(m, str):
-            print(f"| {name} | {m} | |")
+        m = run_case(dist, args.scenario, "lab", overrides=sets)
+        if "pos_rmse" not in m:
+            print(f"| {name} | {m['error']} | |")
             continue
         print(f"| {name} | {m['pos_rmse'] * 1e3:.3f} | {m['pos_max'] * 1e3:.3f} |", flush=True)
 
@@ -70,11 +60,12 @@ def main(argv=None) -> int:
     print(f"\n| {args.scenario}, lab; estimator `{TUNED}` | EE RMSE [mm] | EE max [mm] | estimate p RMSE [mm] "
           "| v RMSE [mm/s] | attitude RMSE [mrad] | NEES (9) |\n|---|---|---|---|---|---|---|")
     for factor in TUNING_FACTORS:
-        m, e = run(dist, args.scenario, [f"estimator.{TUNED}={factor * made:g}"])
+        m = run_case(dist, args.scenario, "lab", overrides=[f"estimator.{TUNED}={factor * made:g}"])
         label = f"{factor:g} x the sensors' ({factor * made:g})"
-        if e is None:
-            print(f"| {label} | {m} | | | | | |")
+        if "estimate" not in m:
+            print(f"| {label} | {m['error']} | | | | | |")
             continue
+        e = m["estimate"]
         print(f"| {label} | {m['pos_rmse'] * 1e3:.3f} | {m['pos_max'] * 1e3:.3f} | {e['p_rmse'] * 1e3:.3f} | "
               f"{e['v_rmse'] * 1e3:.2f} | {e['att_rmse'] * 1e3:.3f} | {e['nees']:.2f} |", flush=True)
     return 0

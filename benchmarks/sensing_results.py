@@ -21,7 +21,7 @@ import numpy as np
 
 from uavarm.cosim.cli import fmu_folder
 from uavarm.cosim.master import Master
-from uavarm.cosim.metrics import ee_metrics, estimate_metrics
+from uavarm.cosim.metrics import ee_metrics, estimate_metrics, measured_window
 from uavarm.cosim.scenarios import scenario_run
 from uavarm.cosim.sensing import PRESETS
 
@@ -29,21 +29,20 @@ SCENARIOS = ("circle", "wrist", "tower")
 RATES = (500.0, 250.0)
 
 
-def run_case(dist: Path, scenario: str, sensors: str, rate: float | None = None) -> dict:
+def run_case(dist: Path, scenario: str, sensors: str, rate: float | None = None, overrides=()) -> dict:
+    """One run of ``scenario`` (``--set`` items ``overrides``): its EE metrics over the window
+    and, with sensing, the estimate's (``"estimate"``: :func:`estimate_metrics`)."""
     rates = {"controller": rate} if rate else None
-    run = scenario_run(scenario, dist, sensors=sensors, rates=rates, output_interval=0.01)
+    run = scenario_run(scenario, dist, sensors=sensors, rates=rates, overrides=list(overrides), output_interval=0.01)
     res = Master(run.config).run()
     data = res.data
-    out = {"scenario": scenario, "sensors": sensors, "rate": rate or 1000.0, "ok": res.ok,
+    out = {"scenario": scenario, "sensors": sensors, "rate": rate or 1000.0, "ok": res.ok, "error": res.error,
            "t": float(data["time"][-1]) if data.size else 0.0, "data": data, "window": run.window}
-    window = run.window
-    if window is not None and data.size:
-        if not res.ok:
-            window = (window[0], min(window[1], out["t"]))
-        if window[1] > window[0]:
-            out.update(ee_metrics(data, window, 10.0))
-            if "estimator.p.x" in data.dtype.names:
-                out["est_p_rmse"] = estimate_metrics(data, window)["p_rmse"]
+    window = measured_window(run.window, data, res.ok)
+    if window is not None:
+        out.update(ee_metrics(data, window, 10.0))
+        if "estimator.p.x" in data.dtype.names:
+            out["estimate"] = estimate_metrics(data, window)
     return out
 
 
@@ -51,7 +50,7 @@ def row(r: dict) -> str:
     status = "finished" if r["ok"] else f"stops at {r['t']:.2f} s"
     if "pos_rmse" not in r:
         return f"| `{r['scenario']}` | {r['sensors']} | {r['rate']:g} | {status} | | | |"
-    est = f"{r['est_p_rmse'] * 1e3:.3f}" if "est_p_rmse" in r else "-"
+    est = f"{r['estimate']['p_rmse'] * 1e3:.3f}" if "estimate" in r else "-"
     return (f"| `{r['scenario']}` | {r['sensors']} | {r['rate']:g} | {status} | {r['pos_rmse'] * 1e3:.3f} | "
             f"{r['pos_max'] * 1e3:.3f} | {est} |")
 

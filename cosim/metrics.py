@@ -26,6 +26,17 @@ def ee_metrics(data, window: tuple[float, float], f_max: float = 10.0) -> dict:
     return out
 
 
+def measured_window(window, data, finished: bool):
+    """The part of a run's measurement ``window`` that its ``data`` covers: the whole window
+    for a run that finished, cut where a run stopped otherwise; None when that part is empty
+    (no window, no data, or a run that stopped before its window began)."""
+    if window is None or not data.size:
+        return None
+    if not finished:
+        window = (window[0], min(window[1], float(data["time"][-1])))
+    return window if window[1] > window[0] else None
+
+
 def estimate_attitude_error(data, estimate: str = "estimator", truth: str = "plant"):
     """The estimate's attitude error as a rotation vector in the body frame, ``(n, 3)`` [rad]:
     ``delta`` with ``q_true = q_est (x) Exp(delta)``, the error state of the estimator's

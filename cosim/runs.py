@@ -59,7 +59,7 @@ def run_scenario(name, *, mode="coordinated", t_end=None, step=None, sets=(), ou
     from uavarm.core.windows import measurement_window
 
     from .master import Master
-    from .metrics import ee_metrics, estimate_metrics
+    from .metrics import ee_metrics, estimate_metrics, measured_window
     from .scenarios import scenario_run
 
     tags = ([] if sensors == "ideal" else [f"sensors={sensors}"]) + [f"rate.{k}={v:g}" for k, v in (rates or {}).items()]
@@ -76,11 +76,8 @@ def run_scenario(name, *, mode="coordinated", t_end=None, step=None, sets=(), ou
                "scenario_window": measurement_window(name, run.config.stop_time)}
     if result.data.size:
         f_max = _param(run.config, "plant", "rotor.f_max", 10.0)
-        window = run.window
-        if window is not None and not result.ok:  # measured up to where the run stopped
-            window = (window[0], min(window[1], float(result.data["time"][-1])))
-            metrics["window"] = window if window[1] > window[0] else None
-        found = ee_metrics(result.data, window or (0.0, run.config.stop_time), f_max)
+        metrics["window"] = measured_window(run.window, result.data, result.ok)  # to where a run stopped
+        found = ee_metrics(result.data, metrics["window"] or (0.0, run.config.stop_time), f_max)
         if metrics["window"] is None:  # the thrust covers the whole run; errors need the window
             found = {k: v for k, v in found.items() if k.startswith("thrust")}
         metrics.update(found, f_max=f_max)
